@@ -1,0 +1,51 @@
+"""Atomic file writing, shared by every writer in granchute.
+
+A file appears under its final name only once it is complete: it is written to a temporary
+name in the same folder, flushed, fsynced and renamed over the target (``os.replace``).
+An interrupted write leaves at most a ``.<name>.*.tmp`` file, never a partial target.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+__all__ = ["atomic_path", "atomic_write_text"]
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, *, suffix: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds.
+
+    Parameters
+    ----------
+    path : str or Path
+        Final file name.
+    suffix : str, optional
+        Suffix of the temporary file (some writers insist on one, e.g. ``.npz``); defaults to
+        the final name's suffix.
+    """
+    final = Path(path)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp_suffix = suffix if suffix is not None else final.suffix + ".tmp"
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=tmp_suffix, dir=final.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, final)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (UTF-8)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")

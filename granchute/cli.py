@@ -1,0 +1,187 @@
+"""The ``granchute`` command line: parse, call the library, print.
+
+Each subcommand registers its arguments in :data:`COMMANDS` and imports what it needs inside its
+``run`` function, so that ``granchute theory`` never imports the signal chain, and ``granchute
+analyze`` never imports the virtual chute.
+
+Exit codes: 0 success, 1 data / physics / runtime error (one line on stderr; ``--debug`` shows
+the traceback), 2 usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["COMMANDS", "Command", "main"]
+
+log = logging.getLogger("granchute")
+
+
+@dataclass(frozen=True)
+class Command:
+    """A subcommand: its name, one-line help, argument builder and runner."""
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+COMMANDS: list[Command] = []
+
+
+# ----------------------------------------------------------------------------- helpers
+def float_list(text: str) -> list[float]:
+    """Parse ``"1,2.5,3"`` into floats (argparse type)."""
+    try:
+        return [float(v) for v in text.replace(";", ",").split(",") if v.strip()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from exc
+
+
+def json_safe(obj: Any) -> Any:
+    """Replace NaN and infinities by None, recursively, and numpy scalars by Python ones."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, str):
+        return json_safe(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def print_json(obj: Any) -> None:
+    """One JSON document on stdout; never NaN or Infinity tokens."""
+    sys.stdout.write(json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
+
+
+# ----------------------------------------------------------------------------- theory
+def _run_theory(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from granchute import theory
+    from granchute.materials import get_material
+
+    mat = get_material(args.material)
+    if args.velocity_m_s is not None and args.h_mm is None:
+        from granchute.errors import PhysicsDomainError
+
+        raise PhysicsDomainError("--velocity-m-s needs --h-mm (a measured base state)")
+    state = theory.flow_state(
+        mat, args.theta_deg, froude=args.froude,
+        h_m=None if args.h_mm is None else args.h_mm * 1e-3,
+        u_m_s=args.velocity_m_s, alpha=args.alpha, model=args.model, convention=args.convention,
+    )
+    freqs = np.asarray(args.frequencies_hz if args.frequencies_hz else np.arange(1, 41) * 0.5)
+    curve = theory.dispersion(state, freqs)
+    fc = theory.cutoff_frequency_hz(state)
+    Fc = theory.critical_froude(alpha=args.alpha, gamma=mat.gamma, theta_deg=args.theta_deg)
+    hc = theory.critical_thickness_m(mat, args.theta_deg, alpha=args.alpha, convention=args.convention)
+    out = {
+        "material": mat.name,
+        "theta_deg": state.theta_deg,
+        "model": state.model,
+        "alpha": state.alpha,
+        "velocity_convention": args.convention,
+        "froude": state.froude,
+        "h_m": state.h_m,
+        "velocity_m_s": state.u_m_s,
+        "hstop_m": float(mat.hstop_m(args.theta_deg)),
+        "a": state.coeffs.a,
+        "b": state.coeffs.b,
+        "reynolds": None if state.model == "inviscid" else 1.0 / state.inv_reynolds,
+        "nu_m32_s": state.nu_m32_s if state.model == "viscous" else None,
+        "critical_froude": Fc,
+        "critical_thickness_m": hc,
+        "unstable": state.unstable,
+        "cutoff_frequency_hz": fc,
+        "kinematic_wave_speed_m_s": state.kinematic_wave_speed_m_s,
+        "gravity_wave_speed_m_s": state.gravity_wave_speed_m_s,
+        "sigma_max_per_m": theory.sigma_max_dimless(state.coeffs, state.froude, state.alpha) / state.h_m,
+        "dispersion": curve.to_dict(),
+    }
+    if args.json:
+        print_json(out)
+        return 0
+    p = print
+    p(f"granchute theory: {mat.name}, theta = {state.theta_deg:g} deg, {state.model} model, alpha = {state.alpha:g}")
+    p(f"  base state   h = {state.h_m * 1e3:.4f} mm, u = {state.u_m_s * 100:.3f} cm/s, F = {state.froude:.4f}"
+      f" (h_stop = {out['hstop_m'] * 1e3:.4f} mm)")
+    p(f"  friction     a = {state.coeffs.a:.5f}, b = {state.coeffs.b:.5f}"
+      + (f", Re = {out['reynolds']:.3f}" if out["reynolds"] else ""))
+    p(f"  waves        c0 u0 = {state.kinematic_wave_speed_m_s:.4f} m/s (kinematic), "
+      f"c+ u0 = {state.gravity_wave_speed_m_s:.4f} m/s (gravity)")
+    hc_txt = "none (unstable for every flowing layer)" if hc is None else f"{hc * 1e3:.4f} mm"
+    p(f"  threshold    F_c = {Fc:.4f}, h_c = {hc_txt}; this flow is {'UNSTABLE' if state.unstable else 'stable'}")
+    p(f"  cutoff       f_c = {'none' if fc is None else f'{fc:.4f} Hz'}")
+    p("")
+    p(curve.to_frame().to_string(index=False, float_format=lambda v: f"{v:11.5f}"))
+    return 0
+
+
+def _add_theory(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--material", default="glass-beads", help="glass-beads (default) or sand")
+    p.add_argument("--theta-deg", type=float, required=True, help="inclination [deg]")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--froude", type=float, help="Froude number F = u/sqrt(g h cos theta)")
+    g.add_argument("--h-mm", type=float, help="thickness [mm]; u from the velocity law unless --velocity-m-s")
+    p.add_argument("--velocity-m-s", type=float, help="measured depth-averaged velocity [m/s], with --h-mm")
+    p.add_argument("--alpha", type=float, default=1.0, help="shape factor <u^2>/<u>^2 (default 1)")
+    p.add_argument("--model", choices=("inviscid", "viscous"), default="viscous",
+                   help="viscous (default; Gray & Edwards term, with a cutoff) or inviscid (the paper's)")
+    p.add_argument("--convention", choices=("paper", "gray-edwards"), default="paper",
+                   help="velocity-law convention: u/sqrt(gh) (paper, default) or u/sqrt(gh cos theta)")
+    p.add_argument("--frequencies-hz", type=float_list, help="comma-separated frequencies (default 0.5..20 Hz)")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+
+
+COMMANDS.append(Command("theory", "linear stability theory: threshold, cutoff and dispersion relation",
+                        _add_theory, _run_theory))
+
+
+# ----------------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every registered subcommand."""
+    parser = argparse.ArgumentParser(prog="granchute", description=__doc__.split("\n")[0])
+    parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for cmd in COMMANDS:
+        sp = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
+        cmd.add_arguments(sp)
+        sp.set_defaults(_run=cmd.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``granchute`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.DEBUG if args.debug else (logging.INFO if args.verbose else logging.WARNING)
+    logging.basicConfig(level=level, format="granchute: %(message)s", stream=sys.stderr)
+    from granchute.errors import GranchuteError
+
+    try:
+        return int(args._run(args))
+    except KeyboardInterrupt:
+        print("granchute: interrupted", file=sys.stderr)
+        return 130
+    except (GranchuteError, OSError) as exc:
+        if args.debug:
+            raise
+        msg = " ".join(str(exc).split())
+        print(f"granchute {args.command}: error: {msg}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,864 @@
+"""Linear stability of depth-averaged granular flows: dispersion relations, thresholds and the cutoff.
+
+Dimensionless variables follow Forterre & Pouliquen (2003) §4.2: lengths scale with h0, velocities
+with u0, time with h0/u0, and F = u0 / sqrt(g h0 cos theta). Perturbations go as exp i(k x - omega t).
+
+Two models are offered:
+
+``"inviscid"``
+    The paper's Saint-Venant equations. The dispersion relation (eq. 4.12)
+
+        -w^2 + 2 alpha w k + (i/F^2)((a - b) k - a w) + (1/F^2 - alpha) k^2 = 0
+
+    is quadratic in k. It has no cutoff frequency: sigma grows to sigma_max as w -> infinity.
+``"viscous"``
+    The same with the depth-averaged viscous term d/dx(nu h^{3/2} du/dx) of Gray & Edwards (2014,
+    JFM 755). Dimensionless, it adds (F^2/Re) d/dx(h^{3/2} du/dx) to the momentum balance, with
+    Re = u0 sqrt(h0) / nu, and the dispersion relation gains -(i/Re) k^2 (w - k): a cubic in k.
+    **Convention:** nu = (2/9) (h_stop(theta)/beta) sqrt(g) sin(theta)/sqrt(cos(theta)), Gray &
+    Edwards' formula evaluated with the material's own beta and h_stop in the paper's sqrt(g h)
+    velocity-law convention (DESIGN.md). This gives f_c = 8.37 Hz for glass beads at 29 deg, F = 1.02.
+
+The branch of the spatial problem k(w) is *defined* as the continuation of k = w/c0 from w -> 0
+(the kinematic wave). :func:`spatial_branch` follows it for any real w >= 0 with a vectorised
+Newton iteration seeded from a continuation on an internal log-spaced grid, and checks after every
+solve that the root it returns is unambiguously the nearest root to the continuation; otherwise it
+raises :class:`~granchute.errors.BranchError` rather than return a root of another branch.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+from scipy import optimize
+
+from granchute.errors import BranchError, PhysicsDomainError
+from granchute.materials import GRAVITY_M_S2, Material, VelocityConvention, get_material
+
+__all__ = [
+    "MODELS",
+    "Coefficients",
+    "DispersionCurve",
+    "FlowState",
+    "Model",
+    "NeutralCurve",
+    "critical_froude",
+    "critical_froude_root",
+    "critical_thickness_m",
+    "cutoff_frequency_hz",
+    "cutoff_frequency_root_hz",
+    "dispersion",
+    "flow_state",
+    "friction_coefficients",
+    "gravity_wave_speeds",
+    "neutral_curve",
+    "pouliquen_coefficients",
+    "sigma_max_dimless",
+    "spatial_branch",
+    "spatial_polynomial",
+    "temporal_branch",
+    "viscosity_m32_s",
+]
+
+Model = Literal["inviscid", "viscous"]
+MODELS: tuple[Model, ...] = ("inviscid", "viscous")
+"""Registered flow models; ``"viscous"`` (the one with a cutoff) is the default everywhere."""
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+
+
+# =============================================================================== coefficients
+@dataclass(frozen=True)
+class Coefficients:
+    """Dimensionless friction derivatives at the base state (Forterre & Pouliquen 2003, eq. 4.10).
+
+    Attributes
+    ----------
+    a : float
+        (d mu / d u~) at the base state.
+    b : float
+        (d mu / d h~) at the base state.
+    """
+
+    a: float
+    b: float
+
+    @property
+    def c0(self) -> float:
+        """Kinematic wave speed c0~ = 1 - b/a (eq. 4.14)."""
+        return 1.0 - self.b / self.a
+
+
+def friction_coefficients(mu: Callable[[Any, Any], Any], h0_m: float, u0_m_s: float, *,
+                          dmu_du: Callable[[float, float], float] | None = None,
+                          dmu_dh: Callable[[float, float], float] | None = None) -> Coefficients:
+    """Coefficients a = u0 dmu/du and b = h0 dmu/dh of any friction law mu(u, h) (eq. 4.10).
+
+    Parameters
+    ----------
+    mu : callable ``mu(u_m_s, h_m)``
+        Friction coefficient of the law, dimensional arguments. Unless both exact derivatives are
+        given, it must accept complex arguments: the derivatives are then taken by complex step
+        (exact to round-off, no subtractive cancellation).
+    h0_m, u0_m_s : float
+        Base state [m], [m/s].
+    dmu_du, dmu_dh : callable ``(u_m_s, h_m) -> float``, optional
+        Exact derivatives [s/m], [1/m], if known.
+    """
+    step = 1e-30
+    if dmu_du is not None:
+        du = float(dmu_du(u0_m_s, h0_m))
+    else:
+        du = float(np.imag(mu(u0_m_s + 1j * step * u0_m_s, h0_m))) / (step * u0_m_s)
+    if dmu_dh is not None:
+        dh = float(dmu_dh(u0_m_s, h0_m))
+    else:
+        dh = float(np.imag(mu(u0_m_s, h0_m + 1j * step * h0_m))) / (step * h0_m)
+    return Coefficients(a=u0_m_s * du, b=h0_m * dh)
+
+
+def pouliquen_coefficients(material: Material | str, theta_deg: float, froude: float, *,
+                           convention: VelocityConvention = "paper") -> Coefficients:
+    """Closed-form a and b of the Pouliquen velocity law (Forterre & Pouliquen 2003, eq. 4.19).
+
+    a = -h_stop / (cos^{3/2}(theta) h_stop'(theta)) F / (F sqrt(cos theta) + gamma) and
+    b/a = -(3/2 + gamma / (F sqrt(cos theta))) in the paper's convention; the Gray & Edwards
+    convention replaces F sqrt(cos theta) by F.
+    """
+    mat = get_material(material)
+    F = _check_froude(froude)
+    th = math.radians(float(mat.check_angle(theta_deg)))
+    cos_t = math.cos(th)
+    fr = F * math.sqrt(cos_t) if convention == "paper" else F
+    hs = float(mat.hstop_m(theta_deg))
+    dhs = float(mat.dhstop_dtheta_m(theta_deg))
+    # a = (1/cos^2 theta) dtheta/du~ (eq. 4.16); along the velocity law at fixed h.
+    a = -hs / (cos_t**2 * dhs) * fr / (fr + mat.gamma)
+    b = -a * (1.5 + mat.gamma / fr)
+    return Coefficients(a=a, b=b)
+
+
+def _check_froude(froude: ArrayLike) -> float:
+    F = float(froude)  # type: ignore[arg-type]
+    if not (math.isfinite(F) and F > 0):
+        raise PhysicsDomainError(f"froude={froude!r} must be positive and finite (F > 0)")
+    return F
+
+
+def _check_alpha(alpha: float) -> float:
+    a = float(alpha)
+    if not (math.isfinite(a) and a >= 1.0):
+        raise PhysicsDomainError(
+            f"alpha={alpha!r} must be >= 1 (alpha = <u^2>/<u>^2: 1 plug flow, 5/4 Bagnold, 4/3 linear)"
+        )
+    return a
+
+
+# =============================================================================== thresholds
+def gravity_wave_speeds(froude: ArrayLike, alpha: float = 1.0) -> tuple[FloatArray, FloatArray]:
+    """Dimensionless gravity-wave speeds c+~, c-~ = alpha +/- sqrt(alpha(alpha-1) + 1/F^2) (eq. 4.15, B.2)."""
+    F = np.asarray(froude, dtype=np.float64)
+    al = _check_alpha(alpha)
+    root = np.sqrt(al * (al - 1.0) + 1.0 / F**2)
+    return al + root, al - root
+
+
+def critical_froude(*, alpha: float = 1.0, gamma: float = 0.0, theta_deg: float = 0.0) -> float:
+    """Critical Froude number F_c of the Pouliquen law, in closed form (eq. 4.13 with 4.20).
+
+    Solves c0~ = 5/2 + G/F = alpha + sqrt(alpha(alpha - 1) + 1/F^2), G = gamma/sqrt(cos theta).
+    With alpha = 1 this is F_c = (2/3)(1 - G) (eq. 4.21); F_c = 2/3 for glass beads. Returns 0.0
+    when the flow is unstable at every F > 0 (G >= 1).
+
+    With s = 1/F the criterion is the quadratic (G^2 - 1) s^2 + 2 (5/2 - alpha) G s
+    + (5/2 - alpha)^2 - alpha (alpha - 1) = 0; the root with 5/2 - alpha + G s >= 0 is kept.
+    """
+    al = _check_alpha(alpha)
+    G = gamma / math.sqrt(math.cos(math.radians(theta_deg)))
+    p = 2.5 - al
+    A, B, C = G * G - 1.0, 2.0 * p * G, p * p - al * (al - 1.0)
+    if C <= 0:
+        raise PhysicsDomainError(
+            f"alpha={alpha} leaves the kinematic wave slower than gravity waves at every F: no threshold"
+        )
+    if abs(A) < 1e-14:
+        roots = [-C / B] if B != 0 else []
+    else:
+        disc = B * B - 4 * A * C
+        if disc < 0:
+            return 0.0
+        q = -0.5 * (B + math.copysign(math.sqrt(disc), B if B != 0 else 1.0))
+        roots = [q / A, C / q] if q != 0 else []
+    valid = [s for s in roots if s > 0 and p + G * s >= 0]
+    if not valid:
+        return 0.0
+    return 1.0 / min(valid)
+
+
+def _base_state_from_friction(mu: Callable[[Any, Any], Any], theta_deg: float,
+                              froude: float) -> tuple[float, float]:
+    """Thickness and velocity with mu(F sqrt(g h cos theta), h) = tan theta, by root finding in log h."""
+    th = math.radians(theta_deg)
+    target = math.tan(th)
+
+    def resid(logh: float) -> float:
+        h = math.exp(logh)
+        return float(np.real(mu(froude * math.sqrt(GRAVITY_M_S2 * h * math.cos(th)), h))) - target
+
+    grid = np.linspace(math.log(1e-7), math.log(10.0), 200)
+    vals = np.array([resid(g) for g in grid])
+    sign = np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)
+    if sign.size == 0:
+        raise PhysicsDomainError(
+            f"no steady uniform flow with F={froude:g} at theta_deg={theta_deg:g} for this friction law "
+            f"in 1e-7 m < h < 10 m; for scale-free laws (Chezy, Manning) pass base_state=..."
+        )
+    i = int(sign[0])
+    logh = optimize.brentq(resid, grid[i], grid[i + 1], xtol=1e-14)
+    h = math.exp(logh)
+    return h, froude * math.sqrt(GRAVITY_M_S2 * h * math.cos(th))
+
+
+def critical_froude_root(mu: Callable[[Any, Any], Any], theta_deg: float, *, alpha: float = 1.0,
+                         base_state: Callable[[float], tuple[float, float]] | None = None,
+                         bracket: tuple[float, float] = (1e-3, 1e3)) -> float:
+    """Critical Froude number of a generic friction law mu(u, h), by root finding of c0~(F) = c+~(F).
+
+    Parameters
+    ----------
+    mu : callable ``mu(u_m_s, h_m)``
+        Friction law, complex-step differentiable (see :func:`friction_coefficients`).
+    theta_deg : float
+        Inclination [deg].
+    alpha : float, keyword-only
+        Shape factor <u^2>/<u>^2.
+    base_state : callable ``F -> (h0_m, u0_m_s)``, optional
+        Steady state at Froude number F. By default, solved from mu = tan(theta) along
+        u = F sqrt(g h cos theta); scale-free laws need it given.
+    bracket : (float, float)
+        Froude interval searched for the sign change.
+
+    Notes
+    -----
+    Implements the criterion 1 - b/a > alpha + sqrt(alpha(alpha-1) + 1/F^2) (eq. 4.13). Classical
+    checks: Chezy friction gives F_c = 2, Manning 3/2 (REFERENCE §3).
+    """
+    al = _check_alpha(alpha)
+    state = base_state or (lambda F: _base_state_from_friction(mu, theta_deg, F))
+
+    def excess(logF: float) -> float:
+        F = math.exp(logF)
+        h0, u0 = state(F)
+        c = friction_coefficients(mu, h0, u0)
+        cplus = al + math.sqrt(al * (al - 1.0) + 1.0 / F**2)
+        return c.c0 - cplus
+
+    grid = np.linspace(math.log(bracket[0]), math.log(bracket[1]), 121)
+    vals = np.array([excess(g) for g in grid])
+    idx = np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)
+    if idx.size == 0:
+        raise PhysicsDomainError(
+            f"c0 - c+ does not change sign for F in {bracket}: the law is stable or unstable throughout"
+        )
+    i = int(idx[0])
+    return math.exp(optimize.brentq(excess, grid[i], grid[i + 1], xtol=1e-14, rtol=1e-14))
+
+
+def sigma_max_dimless(coeffs: Coefficients, froude: float, alpha: float = 1.0) -> float:
+    """Dimensionless spatial growth rate -k_i~ of the inviscid (+) mode as omega -> infinity.
+
+    -k_i(+inf) = a (c0 - alpha - S) / (2 F^2 (alpha + S) S), S = sqrt(alpha(alpha-1) + 1/F^2)
+    (Forterre & Pouliquen 2003, eq. A.5); with alpha = 1 it is a (c0 - 1 - 1/F) / (2 (F + 1))
+    (eq. 6.3). Divide by h0 for sigma_max [1/m].
+    """
+    F = _check_froude(froude)
+    al = _check_alpha(alpha)
+    S = math.sqrt(al * (al - 1.0) + 1.0 / F**2)
+    return coeffs.a * (coeffs.c0 - al - S) / (2.0 * F**2 * (al + S) * S)
+
+
+def critical_thickness_m(material: Material | str, theta_deg: float, *, alpha: float = 1.0,
+                         convention: VelocityConvention = "paper") -> float | None:
+    """Critical thickness h_c(theta) [m] = h(F_c, theta) from the velocity law (eq. 5.2).
+
+    For glass beads with alpha = 1, h_c = (2/3)(sqrt(cos theta)/beta) h_stop(theta): 1.955 mm at
+    29 deg and 5.64 mm at 26 deg. Returns ``None`` where every flowing layer is unstable (F_c = 0).
+    """
+    mat = get_material(material)
+    Fc = critical_froude(alpha=alpha, gamma=mat.gamma, theta_deg=theta_deg)
+    if Fc <= 0:
+        return None
+    return float(mat.thickness_from_froude_m(Fc, theta_deg, convention=convention))
+
+
+def viscosity_m32_s(material: Material | str, theta_deg: float) -> float:
+    """Depth-averaged viscosity nu [m^{3/2}/s] of Gray & Edwards (2014, eq. 4.12), granchute's convention.
+
+    nu = (2/9) (h_stop(theta) / beta) sqrt(g) sin(theta) / sqrt(cos(theta)), with the material's own
+    beta and h_stop (paper's sqrt(g h) convention). Defined only for delta1 < theta < delta2, where
+    it is positive; outside, the equations are ill-posed and this raises PhysicsDomainError.
+    """
+    mat = get_material(material)
+    th = math.radians(float(mat.check_angle(theta_deg)))
+    hs = float(mat.hstop_m(theta_deg))
+    return (2.0 / 9.0) * (hs / mat.beta) * math.sqrt(GRAVITY_M_S2) * math.sin(th) / math.sqrt(math.cos(th))
+
+
+# =============================================================================== base state
+@dataclass(frozen=True)
+class FlowState:
+    """A steady uniform base state with everything the linear theory needs.
+
+    Attributes
+    ----------
+    theta_deg : float
+        Inclination [deg].
+    h_m, u_m_s : float
+        Base thickness [m] and depth-averaged velocity [m/s].
+    froude : float
+        F = u0 / sqrt(g h0 cos theta).
+    coeffs : Coefficients
+        Friction derivatives a, b.
+    alpha : float
+        Shape factor <u^2>/<u>^2.
+    model : {"inviscid", "viscous"}
+        Flow model.
+    nu_m32_s : float
+        Depth-averaged viscosity [m^{3/2}/s] (0 for the inviscid model).
+    material : str
+        Material name.
+    """
+
+    theta_deg: float
+    h_m: float
+    u_m_s: float
+    froude: float
+    coeffs: Coefficients
+    alpha: float
+    model: Model
+    nu_m32_s: float
+    material: str
+
+    @property
+    def inv_reynolds(self) -> float:
+        """1/Re = nu / (u0 sqrt(h0)); 0 for the inviscid model."""
+        return self.nu_m32_s / (self.u_m_s * math.sqrt(self.h_m))
+
+    @property
+    def time_scale_s(self) -> float:
+        """h0/u0 [s]."""
+        return self.h_m / self.u_m_s
+
+    @property
+    def kinematic_wave_speed_m_s(self) -> float:
+        """c0 u0 [m/s]."""
+        return self.coeffs.c0 * self.u_m_s
+
+    @property
+    def gravity_wave_speed_m_s(self) -> float:
+        """c+ u0 [m/s], the downstream gravity-wave speed."""
+        return float(gravity_wave_speeds(self.froude, self.alpha)[0]) * self.u_m_s
+
+    @property
+    def unstable(self) -> bool:
+        """Whether the inviscid long-wave criterion c0 > c+ holds (eq. 4.13)."""
+        return self.coeffs.c0 > float(gravity_wave_speeds(self.froude, self.alpha)[0])
+
+    def omega_dimless(self, frequency_hz: ArrayLike) -> FloatArray:
+        """omega~ = 2 pi f h0 / u0."""
+        return 2.0 * math.pi * np.asarray(frequency_hz, dtype=np.float64) * self.time_scale_s
+
+
+def flow_state(material: Material | str, theta_deg: float, *, froude: float | None = None,
+               h_m: float | None = None, u_m_s: float | None = None, alpha: float = 1.0,
+               model: Model = "viscous", convention: VelocityConvention = "paper") -> FlowState:
+    """Build the base state from the material, theta, and one of F, h, or a measured (h, u) pair.
+
+    Parameters
+    ----------
+    material : Material or str
+        The material.
+    theta_deg : float
+        Inclination [deg], in (delta1, delta2).
+    froude : float, optional
+        Froude number; h and u then follow from the velocity law.
+    h_m : float, optional
+        Thickness [m]; u follows from the velocity law unless ``u_m_s`` is given.
+    u_m_s : float, optional
+        Measured velocity [m/s], with ``h_m``: a measured base state. a and b are then the closed
+        forms of eq. 4.19 at the measured F (the paper's comparison, §5.3).
+    alpha : float
+        Shape factor (>= 1).
+    model : {"inviscid", "viscous"}
+        Flow model.
+    convention : {"paper", "gray-edwards"}
+        Velocity-law convention.
+    """
+    mat = get_material(material)
+    al = _check_alpha(alpha)
+    if model not in MODELS:
+        raise PhysicsDomainError(f"model={model!r} is not one of {MODELS}")
+    th = float(mat.check_angle(theta_deg))
+    cos_t = math.cos(math.radians(th))
+    if (froude is None) == (h_m is None):
+        raise PhysicsDomainError("give exactly one of froude or h_m (with u_m_s for a measured base state)")
+    if froude is not None:
+        if u_m_s is not None:
+            raise PhysicsDomainError("u_m_s goes with h_m, not with froude")
+        F = _check_froude(froude)
+        h = float(mat.thickness_from_froude_m(F, th, convention=convention))
+        u = F * math.sqrt(GRAVITY_M_S2 * h * cos_t)
+    else:
+        assert h_m is not None
+        if u_m_s is None:
+            h = float(mat.check_thickness(h_m, th))
+            u = float(mat.velocity_m_s(h, th, convention=convention))
+        else:
+            h, u = float(h_m), float(u_m_s)
+            if not (math.isfinite(h) and h > 0):
+                raise PhysicsDomainError(f"h_m={h_m!r} must be a positive thickness")
+            if not (math.isfinite(u) and u > 0):
+                raise PhysicsDomainError(f"u_m_s={u_m_s!r} must be a positive velocity (the flow goes downhill)")
+        F = u / math.sqrt(GRAVITY_M_S2 * h * cos_t)
+    coeffs = pouliquen_coefficients(mat, th, F, convention=convention)
+    nu = viscosity_m32_s(mat, th) if model == "viscous" else 0.0
+    return FlowState(theta_deg=th, h_m=h, u_m_s=u, froude=F, coeffs=coeffs, alpha=al, model=model,
+                     nu_m32_s=nu, material=mat.name)
+
+
+# =============================================================================== polynomials
+def spatial_polynomial(omega: ArrayLike, *, froude: float, a: float, b: float, alpha: float = 1.0,
+                       inv_re: float = 0.0) -> ComplexArray:
+    """Coefficients (highest power first) of the spatial dispersion relation P(k~; omega~) = 0.
+
+    (i/Re) k^3 + (1/F^2 - alpha - i w/Re) k^2 + (2 alpha w + i (a - b)/F^2) k - (w^2 + i a w / F^2) = 0,
+    eq. 4.12 plus the viscous term -(i/Re) k^2 (w - k) (REFERENCE §2). Shape (..., 4).
+    """
+    w = np.asarray(omega, dtype=np.float64)
+    F2 = froude * froude
+    out = np.zeros((*w.shape, 4), dtype=np.complex128)
+    out[..., 0].imag = inv_re
+    out[..., 1].real = 1.0 / F2 - alpha
+    out[..., 1].imag = -w * inv_re
+    out[..., 2].real = 2.0 * alpha * w
+    out[..., 2].imag = (a - b) / F2
+    out[..., 3].real = -(w * w)
+    out[..., 3].imag = -(a / F2) * w
+    return out
+
+
+def _temporal_polynomial(k: ArrayLike, *, froude: float, a: float, b: float, alpha: float = 1.0,
+                         inv_re: float = 0.0) -> ComplexArray:
+    """Coefficients in omega~ (highest first) of the same relation for real k~: a quadratic, shape (..., 3)."""
+    kk = np.asarray(k, dtype=np.float64)
+    F2 = froude * froude
+    out = np.empty((*kk.shape, 3), dtype=np.complex128)
+    out[..., 0] = -1.0
+    out[..., 1] = 2.0 * alpha * kk - 1j * a / F2 - 1j * inv_re * kk * kk
+    out[..., 2] = (1.0 / F2 - alpha) * kk * kk + 1j * (a - b) * kk / F2 + 1j * inv_re * kk**3
+    return out
+
+
+# =============================================================================== root machinery
+def _csqrt(z: ComplexArray) -> ComplexArray:
+    """Principal complex square root from real square roots (several times faster than np.sqrt)."""
+    x, y = z.real, z.imag
+    t = np.sqrt(0.5 * (np.hypot(x, y) + np.abs(x)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(t > 0, 0.5 * y / t, 0.0)
+    out = np.empty(z.shape, dtype=np.complex128)
+    neg = x < 0
+    out.real = np.where(neg, np.abs(s), t)
+    out.imag = np.where(neg, np.copysign(t, y), s)
+    return out
+
+
+def _quadratic_roots(A: ComplexArray, B: ComplexArray, C: ComplexArray) -> tuple[ComplexArray, ComplexArray]:
+    """Both roots of A z^2 + B z + C = 0 without cancellation: q = -(B + sgn sqrt(D))/2, z = q/A, C/q.
+
+    A = 0 gives an infinite first root and the exact linear root second (e.g. F = 1, alpha = 1).
+    """
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        sq = _csqrt(np.asarray(B * B - 4.0 * A * C, dtype=np.complex128))
+        sgn = np.where(np.real(np.conj(B) * sq) >= 0, 1.0, -1.0)
+        q = -0.5 * (B + sgn * sq)
+        z1 = np.where(A != 0, q / A, np.inf + 0j)
+        z2 = np.where(q != 0, C / q, 0j)
+    return z1, z2
+
+
+def _polyval(c: list[ComplexArray], z: ComplexArray) -> tuple[ComplexArray, ComplexArray]:
+    """Horner evaluation of p(z) and p'(z) for coefficients given as contiguous arrays, highest first."""
+    p = c[0] * np.ones_like(z)
+    dp = np.zeros_like(z)
+    for cj in c[1:]:
+        dp *= z
+        dp += p
+        p *= z
+        p += cj
+    return p, dp
+
+
+def _roots_near(c: ComplexArray, guess: ComplexArray) -> tuple[ComplexArray, FloatArray]:
+    """The root of each polynomial nearest to ``guess``, and its ambiguity ratio.
+
+    Quadratics are solved in closed form. Cubics are solved by Newton's method from the guess,
+    then deflated to a quadratic for the two other roots. The ratio is |root - guess| divided by
+    the distance from the guess to the nearest other root: below 1 means the returned root is the
+    nearest, and small means unambiguous.
+    """
+    cols = [np.ascontiguousarray(c[..., j]) for j in range(c.shape[-1])]
+    if len(cols) == 4 and np.all(cols[0] == 0):
+        cols = cols[1:]
+    deg = len(cols) - 1
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        if deg == 2:
+            r1, r2 = _quadratic_roots(*cols)
+            d1, d2 = np.abs(r1 - guess), np.abs(r2 - guess)
+            first = ~(d2 < d1)
+            best = np.where(first, r1, r2)
+            num, den = np.where(first, d1, d2), np.where(first, d2, d1)
+        elif deg == 3:
+            z = guess.astype(np.complex128, copy=True)
+            for _ in range(60):
+                p, dp = _polyval(cols, z)
+                dz = np.where(dp != 0, p / dp, 0.0)
+                z -= dz
+                if np.all(np.abs(dz) <= 1e-14 * np.abs(z)):
+                    break
+            q1 = cols[1] + cols[0] * z
+            q0 = cols[2] + q1 * z
+            r1, r2 = _quadratic_roots(cols[0], q1, q0)
+            best = z
+            num = np.abs(z - guess)
+            den = np.minimum(np.abs(r1 - guess), np.abs(r2 - guess))
+        else:  # pragma: no cover - only quadratics and cubics occur
+            raise ValueError(f"degree {deg} not supported")
+        den = np.where(np.isfinite(den), den, np.inf)
+        ratio = np.where(den > 0, num / den, np.inf)
+    return best, ratio
+
+
+_PER_DECADE = 20  # continuation steps per decade of x
+_AMBIGUOUS = 0.25  # a root is accepted only if it is at least 4x nearer the prediction than any other
+
+
+def _all_roots(c: ComplexArray) -> ComplexArray:
+    """All roots of each polynomial (rows of c, highest power first), shape (n, degree).
+
+    Quadratics in closed form; cubics as eigenvalues of the batched companion matrices.
+    A vanishing leading coefficient gives an infinite root.
+    """
+    deg = c.shape[-1] - 1
+    if deg == 2:
+        return np.stack(_quadratic_roots(c[:, 0], c[:, 1], c[:, 2]), axis=-1)
+    lead = c[:, 0]
+    cubic = lead != 0
+    out = np.full((c.shape[0], 3), np.inf + 0j)
+    if np.any(cubic):
+        cc = c[cubic]
+        comp = np.zeros((cc.shape[0], 3, 3), dtype=np.complex128)
+        comp[:, 0, :] = -cc[:, 1:] / cc[:, :1]
+        comp[:, 1, 0] = 1.0
+        comp[:, 2, 1] = 1.0
+        out[cubic] = np.linalg.eigvals(comp)
+    if np.any(~cubic):
+        out[~cubic, :2] = np.stack(_quadratic_roots(c[~cubic, 1], c[~cubic, 2], c[~cubic, 3]), axis=-1)
+    return out
+
+
+def _nearest(roots: list[complex], pred: complex) -> tuple[complex, float]:
+    """The root in a short list nearest to ``pred``, and the ambiguity ratio d1/d2."""
+    d = sorted((abs(r - pred) if math.isfinite(abs(r)) else math.inf, i) for i, r in enumerate(roots))
+    (d1, i1), (d2, _) = d[0], d[1]
+    return roots[i1], (d1 / d2 if d2 > 0 else math.inf)
+
+
+def _follow_branch(x: FloatArray, poly: Callable[[FloatArray], ComplexArray], slope0: complex,
+                   x_start: float, *, what: str) -> ComplexArray:
+    """Follow the root z(x) of poly(x) that behaves as slope0 * x for x -> 0, for x >= 0.
+
+    A continuation on a log-spaced grid (``_PER_DECADE`` points per decade) from ``x_start``, where z = slope0 x
+    is accurate, to max(x) picks at each step the root nearest a power-law prediction from the two
+    previous steps, halving the step where that choice is ambiguous. It supplies a guess at each
+    requested x by interpolating log z in log x; the guess is polished by :func:`_roots_near` and
+    accepted only if unambiguous. Raises BranchError rather than jump to another branch.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    out = np.zeros(x.shape, dtype=np.complex128)
+    pos = x > 0
+    if not np.any(pos):
+        return out
+    xp = x[pos]
+    lo = min(x_start, float(xp.min()))
+    hi = max(float(xp.max()), lo * 1.0001)
+    n = max(math.ceil(_PER_DECADE * math.log10(hi / lo)), 2)
+    grid = np.geomspace(lo, hi, n + 1)
+    roots = _all_roots(poly(grid)).tolist()
+    z0, r0 = _nearest(roots[0], complex(slope0 * lo))
+    if not r0 < _AMBIGUOUS:
+        raise BranchError(f"{what}: the kinematic root z = {slope0:.6g} x is not isolated at x = {lo:g}")
+    xs, zs = [float(lo)], [z0]
+    pending = list(zip(grid[1:].tolist(), roots[1:], strict=True))[::-1]
+    refinements = 0
+    while pending:
+        xn, rts = pending.pop()
+        if len(xs) >= 2:
+            p_exp = cmath.log(zs[-1] / zs[-2]) / math.log(xs[-1] / xs[-2])
+            pred = zs[-1] * cmath.exp(p_exp * math.log(xn / xs[-1]))
+        else:
+            pred = zs[-1] * (xn / xs[-1])
+        zn, rn = _nearest(rts, pred)
+        if rn < _AMBIGUOUS and math.isfinite(abs(zn)):
+            xs.append(xn)
+            zs.append(zn)
+            continue
+        refinements += 1
+        if refinements > 2000 or xn / xs[-1] < 1 + 1e-9:
+            raise BranchError(
+                f"{what}: the branch cannot be followed unambiguously near x = {xn:.6g} "
+                f"(roots coalesce); report these parameters"
+            )
+        xm = math.sqrt(xs[-1] * xn)
+        pending.append((xn, rts))
+        pending.append((xm, _all_roots(poly(np.array([xm]))).tolist()[0]))
+    xs_a = np.log(np.array(xs))
+    lz = np.log(np.array(zs))
+    lz_imag = np.unwrap(lz.imag)
+    lx = np.log(xp)
+    guess = np.exp(np.interp(lx, xs_a, lz.real) + 1j * np.interp(lx, xs_a, lz_imag))
+    z, ratio = _roots_near(poly(xp), guess)
+    bad = ~(ratio < _AMBIGUOUS) | ~np.isfinite(z)
+    if np.any(bad):
+        raise BranchError(
+            f"{what}: ambiguous root at x = {float(xp[bad][0]):.6g}; report these parameters"
+        )
+    out[pos] = z
+    return out
+
+
+def _check_nonneg(name: str, v: FloatArray) -> FloatArray:
+    if not np.all(np.isfinite(v)):
+        raise PhysicsDomainError(f"{name} must be finite, got non-finite values")
+    if np.any(v < 0):
+        raise PhysicsDomainError(
+            f"{name}={float(v[v < 0].flat[0]):g} is negative; frequencies and wavenumbers must be >= 0"
+        )
+    return v
+
+
+def spatial_branch(omega: ArrayLike, *, froude: float, a: float, b: float, alpha: float = 1.0,
+                   inv_re: float = 0.0) -> ComplexArray:
+    """Dimensionless complex wavenumber k~(omega~) of the forced, downstream (+) branch.
+
+    Parameters
+    ----------
+    omega : array_like
+        Real dimensionless angular frequencies omega~ = 2 pi f h0/u0 >= 0.
+    froude, a, b, alpha : float, keyword-only
+        F, friction derivatives (eq. 4.10) and shape factor.
+    inv_re : float, keyword-only
+        1/Re of the viscous term; 0 gives the inviscid quadratic (eq. 4.12).
+
+    Returns
+    -------
+    ndarray of complex, same shape as ``omega``
+        k~; spatial growth rate sigma h0 = -Im k~, phase velocity v_phi/u0 = omega~/Re k~.
+
+    Notes
+    -----
+    The branch is the continuation of k~ = omega~/c0 from omega~ -> 0 (REFERENCE §2). Inviscid roots
+    use the cancellation-free formula, regular at F = 1 where Appendix A divides by zero. In the
+    viscous model at realistic Re the branch joins the diffusive root ~ sqrt(i Re omega~) at high
+    frequency, where v_phi grows without bound.
+    """
+    F = _check_froude(froude)
+    al = _check_alpha(alpha)
+    if not (math.isfinite(inv_re) and inv_re >= 0):
+        raise PhysicsDomainError(f"inv_re={inv_re!r} must be >= 0")
+    if not a > 0:
+        raise PhysicsDomainError(f"a={a!r} must be positive (friction must increase with velocity)")
+    w = _check_nonneg("omega", np.asarray(omega, dtype=np.float64))
+    c0 = 1.0 - b / a
+    x_start = 1e-6 * min(1.0, a / F**2) * min(1.0, 1.0 / max(inv_re, 1e-300))
+
+    def poly(x: FloatArray) -> ComplexArray:
+        c = spatial_polynomial(x, froude=F, a=a, b=b, alpha=al, inv_re=inv_re)
+        return c if inv_re > 0 else c[..., 1:]
+
+    return _follow_branch(w, poly, 1.0 / c0, x_start, what="spatial branch k(omega)")
+
+
+def temporal_branch(k: ArrayLike, *, froude: float, a: float, b: float, alpha: float = 1.0,
+                    inv_re: float = 0.0) -> ComplexArray:
+    """Dimensionless complex frequency omega~(k~) of the kinematic branch for real k~ >= 0.
+
+    The temporal problem of the same dispersion relation (eq. 4.12 with the viscous term) is a
+    quadratic in omega~; the branch is the continuation of omega~ = c0 k~ from k~ -> 0. The temporal
+    growth rate is Im omega~ u0/h0 [1/s].
+    """
+    F = _check_froude(froude)
+    al = _check_alpha(alpha)
+    kk = _check_nonneg("k", np.asarray(k, dtype=np.float64))
+    c0 = 1.0 - b / a
+    x_start = 1e-6 * min(1.0, a / F**2) * min(1.0, 1.0 / max(inv_re, 1e-300))
+
+    def poly(x: FloatArray) -> ComplexArray:
+        return _temporal_polynomial(x, froude=F, a=a, b=b, alpha=al, inv_re=inv_re)
+
+    return _follow_branch(kk, poly, complex(c0), x_start, what="temporal branch omega(k)")
+
+
+# =============================================================================== dimensional
+@dataclass(frozen=True, eq=False)
+class DispersionCurve:
+    """The theory's dispersion relation at real frequencies.
+
+    Attributes
+    ----------
+    frequency_hz : ndarray, shape (n,)
+        Forcing frequencies f [Hz].
+    k_per_m : ndarray of complex, shape (n,)
+        Complex wavenumber k [1/m] of the downstream branch; perturbations go as exp i(k x - 2 pi f t).
+    state : FlowState
+        The base state.
+    """
+
+    frequency_hz: FloatArray
+    k_per_m: ComplexArray
+    state: FlowState
+
+    @property
+    def sigma_per_m(self) -> FloatArray:
+        """Spatial growth rate sigma = -Im k [1/m]."""
+        return -self.k_per_m.imag
+
+    @property
+    def phase_velocity_m_s(self) -> FloatArray:
+        """Phase velocity v_phi = 2 pi f / Re k [m/s] (c0 u0 at f = 0)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = 2.0 * math.pi * self.frequency_hz / self.k_per_m.real
+        return np.where(self.frequency_hz > 0, v, self.state.kinematic_wave_speed_m_s)
+
+    def to_frame(self) -> pd.DataFrame:
+        """Columns ``frequency_hz, sigma_per_m, phase_velocity_m_s``."""
+        return pd.DataFrame({"frequency_hz": self.frequency_hz, "sigma_per_m": self.sigma_per_m,
+                             "phase_velocity_m_s": self.phase_velocity_m_s})
+
+    def to_dict(self) -> list[dict[str, float]]:
+        """One dict per frequency (the ``dispersion`` entries of ``granchute theory --json``)."""
+        return [{"frequency_hz": float(f), "sigma_per_m": float(s), "phase_velocity_m_s": float(v)}
+                for f, s, v in zip(self.frequency_hz, self.sigma_per_m, self.phase_velocity_m_s, strict=True)]
+
+
+def dispersion(state: FlowState, frequency_hz: ArrayLike) -> DispersionCurve:
+    """Dimensional sigma(f) [1/m] and v_phi(f) [m/s] of the base state (eq. 4.12, viscous or not).
+
+    Parameters
+    ----------
+    state : FlowState
+        From :func:`flow_state`.
+    frequency_hz : array_like
+        Frequencies f >= 0 [Hz].
+    """
+    f = np.atleast_1d(np.asarray(frequency_hz, dtype=np.float64))
+    _check_nonneg("frequency_hz", f)
+    k = spatial_branch(state.omega_dimless(f), froude=state.froude, a=state.coeffs.a, b=state.coeffs.b,
+                       alpha=state.alpha, inv_re=state.inv_reynolds)
+    return DispersionCurve(frequency_hz=f, k_per_m=k / state.h_m, state=state)
+
+
+def cutoff_frequency_hz(state: FlowState) -> float | None:
+    """Viscous cutoff frequency f_c [Hz] where sigma = 0, in closed form (REFERENCE §2).
+
+    Neutral waves travel at c+~; k~_c^2 = a (c0 - c+) Re / (F^2 (c+ - 1)) and omega~_c = c+ k~_c.
+    Returns ``None`` for the inviscid model (no cutoff) and for a stable flow (c0 <= c+).
+    """
+    if state.model == "inviscid" or not state.unstable:
+        return None
+    cplus = float(gravity_wave_speeds(state.froude, state.alpha)[0])
+    c = state.coeffs
+    k2 = c.a * (c.c0 - cplus) / (state.inv_reynolds * state.froude**2 * (cplus - 1.0))
+    return cplus * math.sqrt(k2) / (2.0 * math.pi * state.time_scale_s)
+
+
+def cutoff_frequency_root_hz(state: FlowState, *, f_max_hz: float = 1e5) -> float | None:
+    """f_c [Hz] as the root of sigma(f) on the followed branch (checks :func:`cutoff_frequency_hz`).
+
+    Returns ``None`` for the inviscid model and when sigma does not change sign below ``f_max_hz``.
+    """
+    if state.model == "inviscid":
+        return None
+    f = np.geomspace(1e-4, f_max_hz, 400)
+    s = dispersion(state, f).sigma_per_m
+    idx = np.flatnonzero((s[:-1] > 0) & (s[1:] <= 0))
+    if idx.size == 0:
+        return None
+    i = int(idx[0])
+
+    def sig(fr: float) -> float:
+        return float(dispersion(state, np.array([fr])).sigma_per_m[0])
+
+    return float(optimize.brentq(sig, f[i], f[i + 1], xtol=1e-14, rtol=1e-13))
+
+
+@dataclass(frozen=True, eq=False)
+class NeutralCurve:
+    """Cutoff frequency against thickness at fixed theta.
+
+    Attributes
+    ----------
+    theta_deg : float
+        Inclination [deg].
+    h_m, froude : ndarray, shape (n,)
+        Thicknesses [m] and their Froude numbers.
+    cutoff_frequency_hz : ndarray, shape (n,)
+        f_c [Hz]; NaN where the flow is stable (``has_cutoff`` False). ``to_dict`` writes null there.
+    has_cutoff : ndarray of bool, shape (n,)
+        Whether the flow is unstable with a cutoff.
+    """
+
+    theta_deg: float
+    h_m: FloatArray
+    froude: FloatArray
+    cutoff_frequency_hz: FloatArray
+    has_cutoff: NDArray[np.bool_]
+
+    def to_frame(self) -> pd.DataFrame:
+        """Columns ``h_m, froude, cutoff_frequency_hz`` (NaN where stable)."""
+        return pd.DataFrame({"h_m": self.h_m, "froude": self.froude,
+                             "cutoff_frequency_hz": self.cutoff_frequency_hz})
+
+    def to_dict(self) -> list[dict[str, float | None]]:
+        """One dict per thickness; stable flows have ``cutoff_frequency_hz`` None."""
+        return [{"h_m": float(h), "froude": float(F), "cutoff_frequency_hz": float(fc) if ok else None}
+                for h, F, fc, ok in zip(self.h_m, self.froude, self.cutoff_frequency_hz,
+                                        self.has_cutoff, strict=True)]
+
+
+def neutral_curve(material: Material | str, theta_deg: float, h_m: ArrayLike, *, alpha: float = 1.0,
+                  convention: VelocityConvention = "paper") -> NeutralCurve:
+    """Neutral curve f_c(h) of the viscous model at fixed theta (paper figure 12, theory).
+
+    Each thickness gives F from the velocity law and f_c from :func:`cutoff_frequency_hz`.
+    """
+    mat = get_material(material)
+    hs = np.atleast_1d(np.asarray(h_m, dtype=np.float64))
+    F = np.empty_like(hs)
+    fc = np.full_like(hs, np.nan)
+    ok = np.zeros(hs.shape, dtype=bool)
+    for i, h in enumerate(hs):
+        st = flow_state(mat, theta_deg, h_m=float(h), alpha=alpha, model="viscous", convention=convention)
+        F[i] = st.froude
+        c = cutoff_frequency_hz(st)
+        if c is not None:
+            fc[i], ok[i] = c, True
+    return NeutralCurve(theta_deg=float(theta_deg), h_m=hs, froude=F, cutoff_frequency_hz=fc, has_cutoff=ok)
