@@ -1,0 +1,1 @@
+"""Synthetic recordings with a planted answer, independent of any flow solver (tests, notebooks, README)."""

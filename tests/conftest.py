@@ -1,0 +1,10 @@
+"""Shared test configuration: the repository root on sys.path (for ``data_synth``), Agg plots."""
+
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+os.environ.setdefault("MPLBACKEND", "Agg")
