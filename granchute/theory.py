@@ -261,8 +261,16 @@ def critical_froude_root(mu: Callable[[Any, Any], Any], theta_deg: float, *, alp
         cplus = al + math.sqrt(al * (al - 1.0) + 1.0 / F**2)
         return c.c0 - cplus
 
+    def excess_or_nan(logF: float) -> float:
+        try:
+            return excess(logF)
+        except PhysicsDomainError:  # no steady state at this F: skip the grid point
+            return math.nan
+
     grid = np.linspace(math.log(bracket[0]), math.log(bracket[1]), 121)
-    vals = np.array([excess(g) for g in grid])
+    vals = np.array([excess_or_nan(g) for g in grid])
+    ok = np.isfinite(vals)
+    grid, vals = grid[ok], vals[ok]
     idx = np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)
     if idx.size == 0:
         raise PhysicsDomainError(
