@@ -61,8 +61,10 @@ __all__ = [
     "neutral_curve",
     "pouliquen_coefficients",
     "sigma_max_dimless",
+    "sigma_max_per_m",
     "spatial_branch",
     "spatial_polynomial",
+    "stability_diagram",
     "temporal_branch",
     "viscosity_m32_s",
 ]
@@ -870,3 +872,37 @@ def neutral_curve(material: Material | str, theta_deg: float, h_m: ArrayLike, *,
         if c is not None:
             fc[i], ok[i] = c, True
     return NeutralCurve(theta_deg=float(theta_deg), h_m=hs, froude=F, cutoff_frequency_hz=fc, has_cutoff=ok)
+
+
+def sigma_max_per_m(material: Material | str, theta_deg: float, froude: ArrayLike, *,
+                    alpha: float = 1.0) -> FloatArray:
+    """Inviscid maximum spatial growth rate sigma_max(F, theta) [1/m] (Forterre & Pouliquen 2003, eq. 6.3).
+
+    sigma_max = (a/h) (c0 - 1 - 1/F) / (2 (F + 1)) for alpha = 1 (general alpha: eq. A.5), with a and
+    c0 from eq. 4.19-4.20 and h = h(F, theta) from the velocity law. For sand the paper's text says it
+    decreases with F for F >~ 0.25, but the equation itself peaks near F ~ 0.6 at 32-36 deg: granchute
+    evaluates the equation.
+    """
+    mat = get_material(material)
+    Fs = np.atleast_1d(np.asarray(froude, dtype=np.float64))
+    out = np.empty_like(Fs)
+    for i, F in enumerate(Fs):
+        st = flow_state(mat, theta_deg, froude=float(F), alpha=alpha, model="inviscid")
+        out[i] = sigma_max_dimless(st.coeffs, st.froude, alpha) / st.h_m
+    return out
+
+
+def stability_diagram(material: Material | str, theta_deg: ArrayLike, *, alpha: float = 1.0,
+                      convention: VelocityConvention = "paper") -> pd.DataFrame:
+    """The theory's stability boundary F_c(theta) and h_c(theta) (paper figure 15).
+
+    The viscous term only damps short waves, so both models share this long-wave threshold
+    (eq. 4.13); the viscous model adds the cutoff above it. Columns ``theta_deg, critical_froude,
+    critical_thickness_m`` (NaN where every flowing layer is unstable).
+    """
+    mat = get_material(material)
+    th = np.atleast_1d(np.asarray(theta_deg, dtype=np.float64))
+    Fc = [critical_froude(alpha=alpha, gamma=mat.gamma, theta_deg=float(t)) for t in th]
+    hc = [critical_thickness_m(mat, float(t), alpha=alpha, convention=convention) for t in th]
+    return pd.DataFrame({"theta_deg": th, "critical_froude": Fc,
+                         "critical_thickness_m": [np.nan if h is None else h for h in hc]})
