@@ -73,8 +73,9 @@ def _wls(design: NDArray[np.float64], y: NDArray[np.float64],
     coef, *_ = np.linalg.lstsq(A, b, rcond=None)
     resid = b - A @ coef
     chi2 = float(resid @ resid)
-    dof = n - p
-    cov = np.linalg.pinv(A.T @ A)
+    dof = int(n - p)
+    cov: NDArray[np.float64] = np.asarray(np.linalg.pinv(A.T @ A), dtype=np.float64)
+    coef = np.asarray(coef, dtype=np.float64)
     if sigma is None:
         cov *= chi2 / dof if dof > 0 else np.nan
     elif dof > 0 and stats.chi2.sf(chi2, dof) < 0.01:
