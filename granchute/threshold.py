@@ -70,12 +70,12 @@ def _wls(design: NDArray[np.float64], y: NDArray[np.float64],
     w = np.ones(n) if sigma is None else 1.0 / np.asarray(sigma, dtype=np.float64)
     A = design * w[:, None]
     b = y * w
-    coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+    coef_raw, *_ = np.linalg.lstsq(A, b, rcond=None)
+    coef: NDArray[np.float64] = np.asarray(coef_raw, dtype=np.float64)
     resid = b - A @ coef
     chi2 = float(resid @ resid)
     dof = int(n - p)
     cov: NDArray[np.float64] = np.asarray(np.linalg.pinv(A.T @ A), dtype=np.float64)
-    coef = np.asarray(coef, dtype=np.float64)
     if sigma is None:
         cov *= chi2 / dof if dof > 0 else np.nan
     elif dof > 0 and stats.chi2.sf(chi2, dof) < 0.01:
