@@ -5,6 +5,7 @@ the foundation (materials, theory, recording). The signal chain and the virtual 
 on use: ``from granchute import signal`` or ``from granchute.chute import solver``.
 """
 
+from granchute import theory
 from granchute.errors import (
     DataQualityWarning,
     GranchuteError,
@@ -17,7 +18,6 @@ from granchute.theory import (
     critical_froude,
     critical_thickness_m,
     cutoff_frequency_hz,
-    dispersion,
     flow_state,
 )
 
@@ -37,9 +37,9 @@ __all__ = [
     "critical_froude",
     "critical_thickness_m",
     "cutoff_frequency_hz",
-    "dispersion",
     "flow_state",
     "get_material",
     "read_recording",
+    "theory",
     "write_recording",
 ]
