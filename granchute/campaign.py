@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 
 from granchute._fileio import atomic_path, atomic_write_text, json_safe
-from granchute.errors import CampaignError, SceneError
+from granchute.errors import CampaignError, GranchuteError, SceneError
 from granchute.threshold import Threshold, cutoff_frequency, extrapolate_threshold
 
 __all__ = [
@@ -257,14 +257,16 @@ def _speed_from(df: pd.DataFrame) -> float | None:
 
 def _theory_speed(spec: RunSpec) -> float | None:
     """The theory's v_phi of the fundamental: the fallback guess for the first run on a flow."""
-    from granchute import scene as scene_mod
     from granchute import theory
 
+    flow = spec.scene.get("flow", {})
     try:
-        sc = scene_mod.load_scene(spec.scene)
-        st = sc.flow_state()
+        st = theory.flow_state(flow.get("material", "glass-beads"), spec.theta_deg, froude=flow.get("froude"),
+                               h_m=None if flow.get("h_mm") is None else float(flow["h_mm"]) * 1e-3,
+                               u_m_s=flow.get("velocity_m_s"), alpha=float(flow.get("alpha", 1.0)),
+                               model=flow.get("model", "viscous"))
         return float(theory.dispersion(st, [spec.frequency_hz]).phase_velocity_m_s[0])
-    except Exception as exc:
+    except GranchuteError as exc:  # a guess only: the run then reports that it had none
         log.debug("no theory speed for run %d: %s", spec.index, exc)
         return None
 

@@ -136,6 +136,46 @@ COMMANDS.append(Command("theory", "linear stability theory: threshold, cutoff an
                         _add_theory, _run_theory))
 
 
+# ----------------------------------------------------------------------------- campaign
+def _run_campaign(args: argparse.Namespace) -> int:
+    from granchute.campaign import run_campaign
+
+    result = run_campaign(args.campaign, args.outdir, resume=args.resume, scheduler=args.scheduler,
+                          workers=args.workers, progress=not args.no_progress)
+    doc = result.to_dict()
+    if args.json:
+        print_json(doc)
+        return 0
+    print(f"granchute campaign: {doc['n_runs']} runs in {result.outdir}")
+    for a in doc["angles"]:
+        def fmt(v: float | None, e: float | None, scale: float = 1.0, unit: str = "") -> str:
+            if v is None:
+                return "undetermined"
+            return f"{v * scale:.4f}" + (f" +/- {e * scale:.4f}" if e is not None else "") + unit
+
+        print(f"  theta = {a['theta_deg']:g} deg: F_c = {fmt(a['critical_froude'], a['critical_froude_err'])}, "
+              f"h_c = {fmt(a['critical_thickness_m'], a['critical_thickness_err_m'], 1e3, ' mm')} "
+              f"({a['n_with_cutoff']} of {a['n_runs']} flows with a cutoff)")
+        for w in a["warnings"]:
+            print(f"    warning: {w}")
+    return 0
+
+
+def _add_campaign(p: argparse.ArgumentParser) -> None:
+    p.add_argument("campaign", help="CAMPAIGN.toml: a [base] scene and a [sweep]")
+    p.add_argument("-o", "--outdir", required=True, help="result folder (refused if it holds results, unless --resume)")
+    p.add_argument("--resume", action="store_true", help="skip the runs already finished in OUTDIR")
+    p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 "
+                   "(needs granchute[distributed]); default: a process pool on this machine")
+    p.add_argument("--workers", type=int, help="local worker processes (default: the machine's cores)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout (the angles' thresholds)")
+
+
+COMMANDS.append(Command("campaign", "sweep virtual experiments and extrapolate the stability threshold",
+                        _add_campaign, _run_campaign))
+
+
 # ----------------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every registered subcommand."""
