@@ -176,6 +176,23 @@ COMMANDS.append(Command("campaign", "sweep virtual experiments and extrapolate t
                         _add_campaign, _run_campaign))
 
 
+# ----------------------------------------------------------------------------- analyze
+def _add_analyze(p: argparse.ArgumentParser) -> None:
+    from granchute import _cli_analyze
+
+    _cli_analyze.add_arguments(p)
+
+
+def _run_analyze(args: argparse.Namespace) -> int:
+    from granchute import _cli_analyze
+
+    return _cli_analyze.run(args)
+
+
+COMMANDS.append(Command("analyze", "recordings -> harmonics -> growth rate and phase velocity per harmonic",
+                        _add_analyze, _run_analyze))
+
+
 # ----------------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every registered subcommand."""

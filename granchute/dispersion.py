@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -63,6 +63,7 @@ __all__ = [
     "CycleResolution",
     "DispersionEntry",
     "DispersionTable",
+    "analyze_file",
     "analyze_recording",
     "dispersion_from_probes",
     "resolve_cycles",
@@ -361,6 +362,20 @@ class DispersionTable:
             r["probe_indices"] = ",".join(str(i) for i in r["probe_indices"])
         return pd.DataFrame(rows)
 
+    def probes_frame(self) -> dict[str, Any]:
+        """Keyword arguments of ``plots.plot_amplitude_vs_x``: x_m, amplitude_m (n_probes, K) in metres
+        (units of L_a when L_a is unknown), frequency_hz and the fitted (or far-pair) sigma_per_m."""
+        h = self.harmonics
+        sig: list[float] = []
+        for k in h.harmonic:
+            rows = [e for e in self.entries if e.harmonic == k and e.sigma_per_m is not None]
+            fits = [e for e in rows if e.method == "fit"]
+            best = fits[0] if fits else max(rows, key=lambda e: abs(self.x_m[e.probe_indices[-1]]
+                                                                   - self.x_m[e.probe_indices[0]]))
+            sig.append(float(best.sigma_per_m) if best.sigma_per_m is not None else float("nan"))
+        return {"x_m": self.x_m, "amplitude_m": h.amplitude, "frequency_hz": h.frequency_hz.tolist(),
+                "sigma_per_m": sig}
+
     def probes(self) -> list[dict[str, Any]]:
         """Per-probe amplitudes (metres, None when L_a is unknown) and wrapped phases, per harmonic."""
         h = self.harmonics
@@ -527,6 +542,7 @@ def analyze_recording(
     block: int | Literal["auto"] = "auto",
     margin_min: float = 0.25,
     broadband: bool = True,
+    chunks: Iterable[NDArray[Any]] | None = None,
     chunk_samples: int = 1 << 20,
 ) -> DispersionTable:
     """The whole chain on one recording: counts → δh → harmonics → σ(f), v_φ(f).
@@ -552,6 +568,9 @@ def analyze_recording(
         Smallest accepted cycle margin [cycles].
     broadband : bool, keyword-only
         Allow the broadband cross-spectral method.
+    chunks : iterable of ndarray, keyword-only
+        Blocks of counts (n_probes, m) to read instead of ``rec.intensity`` (bounded memory);
+        ``rec`` then supplies the metadata only (see :func:`analyze_file`).
     chunk_samples : int, keyword-only
         Samples per probe read at a time.
 
@@ -576,7 +595,7 @@ def analyze_recording(
         rec = rec.with_overrides(la_m=la)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DataQualityWarning)
-        dh = recording_to_dh(rec, block=block, chunk_samples=chunk_samples)
+        dh = recording_to_dh(rec, chunks=chunks, block=block, chunk_samples=chunk_samples)
     warns += [str(w.message) for w in caught]
     if rec.forcing_hz is not None:
         f0 = rec.forcing_hz
@@ -605,3 +624,28 @@ def analyze_recording(
                            forcing_hz_source=src, extra={"forcing_hz": f0, "block": dh.block,
                                                          "n_nonpositive": dh.n_nonpositive.tolist(),
                                                          "n_saturated": dh.n_saturated.tolist()})
+
+
+def analyze_file(path: str, *, chunk_samples: int = 1 << 20, **options: Any) -> DispersionTable:
+    """:func:`analyze_recording` on a file, read chunk by chunk in bounded memory.
+
+    Parameters
+    ----------
+    path : str
+        Recording file (any registered format); the name is carried in the rows as given.
+    chunk_samples : int, keyword-only
+        Samples per probe read at a time.
+    **options
+        Recording overrides (``la_m``, ``forcing_hz``, ``probe_x_m``, ``dark_counts``, ``fs_hz``;
+        None values are ignored) and :func:`analyze_recording` options (``harmonics``, ``method``,
+        ``speed_guess_m_s``, ``block``, ``margin_min``, ``broadband``).
+    """
+    from granchute.recording import iter_chunks, read_header
+
+    analysis_keys = ("harmonics", "method", "speed_guess_m_s", "block", "margin_min", "broadband")
+    opts = {k: options.pop(k) for k in analysis_keys if k in options}
+    overrides = {k: v for k, v in options.items() if v is not None}
+    header = read_header(path, **overrides)
+    meta = header.meta.with_overrides(source=str(path))
+    blocks = (blk for _, blk in iter_chunks(path, chunk_samples=chunk_samples, **overrides))
+    return analyze_recording(meta, chunks=blocks, chunk_samples=chunk_samples, **opts)

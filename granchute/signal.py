@@ -54,6 +54,7 @@ __all__ = [
     "ForcingEstimate",
     "Harmonics",
     "Spectrum",
+    "averaged_spectrum_for_report",
     "block_response",
     "counts_to_dh",
     "cross_spectral_phase",
@@ -365,23 +366,18 @@ def _chain_first(first: NDArray[Any], rest: Iterator[NDArray[Any]]) -> Iterator[
     yield from rest
 
 
-def recording_to_dh(rec: Recording, *, block: int | Literal["auto"] = "auto",
+def recording_to_dh(rec: Recording, *, chunks: Iterable[NDArray[Any]] | None = None,
+                    block: int | Literal["auto"] = "auto",
                     precision: Literal["auto", "float32", "float64"] = "auto",
                     nonpositive: Literal["mask", "raise"] = "mask",
                     chunk_samples: int = _CHUNK_SAMPLES) -> DeltaH:
     """:func:`counts_to_dh` with the recording's rate, L_a, dark level, ADC range and t0.
 
-    If the recording offers chunked reading (``rec.iter_chunks(chunk_samples)``), it is used, so
-    that an out-of-core recording is read with bounded memory; otherwise ``rec.intensity`` (an
-    array or a memmap) is sliced chunk by chunk.
+    ``rec.intensity`` (an array or a read-only memmap) is sliced chunk by chunk; or give
+    ``chunks``, an iterable of (n_probes, m) blocks (e.g. from ``granchute.recording.iter_chunks``),
+    and ``rec`` only supplies the metadata: an out-of-core recording is then read in bounded memory.
     """
-    it = getattr(rec, "iter_chunks", None)
-    src: Any = rec.intensity
-    if callable(it):
-        try:
-            src = it(chunk_samples)
-        except TypeError:
-            src = rec.intensity
+    src: Any = rec.intensity if chunks is None else chunks
     return counts_to_dh(src, rec.fs_hz, la_m=rec.la_m, dark_counts=rec.dark_counts,
                         adc_min_counts=rec.adc_min_counts, adc_max_counts=rec.adc_max_counts, block=block,
                         precision=precision, nonpositive=nonpositive, t0_s=rec.t0_s,
@@ -1079,6 +1075,20 @@ def power_spectrum(
         psd[:, -1] /= 2.0
     return Spectrum(frequency_hz=np.arange(X.shape[-1]) * fs / L, psd=psd, n_segments=nseg,
                     segment_s=L / fs, window=window, unit=unit)
+
+
+def averaged_spectrum_for_report(rec: Recording, *, cycles_per_segment: int = 4,
+                                 **_options: Any) -> tuple[Any, ...]:
+    """Positional arguments of ``plots.plot_traces_and_spectra`` for a recording (paper fig. 6):
+    (t_s, dh, x_m, frequency_hz, psd). δh is in metres (units of L_a when L_a is unknown);
+    other keyword options of the analysis are accepted and ignored."""
+    dh = recording_to_dh(rec)
+    f0 = rec.forcing_hz
+    if f0 is None:
+        f0 = estimate_forcing_hz(dh).frequency_hz
+    spec = power_spectrum(dh, f0_hz=f0, cycles_per_segment=cycles_per_segment)
+    t = dh.t0_s + dh.delay_s + np.arange(dh.dh.shape[1]) / dh.fs_hz
+    return (t, dh.dh, rec.probe_x_m.tolist(), spec.frequency_hz, spec.psd)
 
 
 # ============================================================================ cross-spectral phase
