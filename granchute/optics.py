@@ -544,6 +544,36 @@ def _interpolation_plan(p: int, q: int, taps: int) -> tuple[int, NDArray[np.floa
     return o_min, G.astype(np.float32)
 
 
+def _frames_view(row: FloatArray, q: int, pad_l: int, pad_r: int, *, n_frames: int,
+                 width: int) -> NDArray[np.float32]:
+    """The padded input (float32) as a strided (n_frames, width) view whose row r starts at r q.
+
+    Odd reflection about the end points pads the ends, keeping value and slope continuous.
+    """
+    n_in = row.size
+    xp = np.empty(n_in + pad_l + pad_r, dtype=np.float32)
+    xp[pad_l:pad_l + n_in] = row
+    if pad_l:
+        idx = np.minimum(np.arange(pad_l, 0, -1), n_in - 1)
+        xp[:pad_l] = 2.0 * row[0] - row[idx]
+    if pad_r:
+        idx = np.maximum(n_in - 1 - np.arange(1, pad_r + 1), 0)
+        xp[pad_l + n_in:] = 2.0 * row[-1] - row[idx]
+    return as_strided(xp, shape=(n_frames, width), strides=(q * xp.strides[0], xp.strides[0]), writeable=False)
+
+
+def _interpolate(row: ArrayLike, p: int, q: int, *, taps: int = 16) -> NDArray[np.float32]:
+    """Band-limited resampling of one series by p/q, exactly as :func:`detect` does it (for tests)."""
+    r = np.asarray(row, dtype=np.float64)
+    o_min, G = _interpolation_plan(p, q, taps)
+    n_out = (r.size * p) // q
+    n_frames = -(-n_out // p)
+    pad_l = -o_min
+    pad_r = max(0, (n_frames - 1) * q + G.shape[0] + o_min - r.size + 1)
+    W = _frames_view(r, q, pad_l, pad_r, n_frames=n_frames, width=G.shape[0])
+    return (W @ G).reshape(-1)[:n_out]
+
+
 def _check_thickness_series(h_m: ArrayLike, probe_x_m: ArrayLike) -> tuple[FloatArray, FloatArray]:
     h = np.asarray(h_m, dtype=np.float64)
     if h.ndim == 1:
@@ -595,7 +625,7 @@ def _quantile_table() -> NDArray[np.float32]:
 _BLOCK = 1 << 15
 
 
-def detect(h_m: ArrayLike, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: float,
+def detect(h_m: ArrayLike, /, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: float,
            fs_hz: float = 100_000.0, detector: Detector = Detector(),
            seed: int | np.random.Generator | None = None, t0_s: float = 0.0, truth_json: str | None = None,
            **metadata: Any) -> Recording:
@@ -607,8 +637,9 @@ def detect(h_m: ArrayLike, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: flo
 
     Parameters
     ----------
-    h_m : array_like, shape (n_probes, n_flow_samples)
-        Layer thickness at each probe [m], sampled at ``flow_fs_hz`` from ``t0_s`` on.
+    h_m : array_like, shape (n_probes, n_flow_samples), positional-only
+        Layer thickness at each probe [m], sampled at ``flow_fs_hz`` from ``t0_s`` on. It is
+        positional-only so that ``h_m=`` (the mean thickness) can go to the metadata.
     flow_fs_hz : float
         Sampling rate of ``h_m`` [Hz] (e.g. 1–5 kHz from the flow solver or the linear propagator).
         ``fs_hz / flow_fs_hz`` must be a ratio p/q of integers with q <= 64.
@@ -649,10 +680,12 @@ def detect(h_m: ArrayLike, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: flo
     -----
     **Band limit.** ln I is interpolated from the flow grid to ``fs_hz`` by a polyphase
     Kaiser-windowed sinc (β = 8, ``detector.interpolation_taps`` flow samples long, unit DC gain,
-    odd-reflection padding at the ends). With the default 16 taps, content below 0.3 × flow_fs_hz/2
-    passes with a gain error below 1e-4, and images of it are rejected by more than 70 dB; content
-    near flow_fs_hz/2 is attenuated. Sample the flow at least 6× above its highest frequency of
-    interest. Interpolating ln I rather than h is the same operation (it is linear in h).
+    odd-reflection padding at the ends). With the default 16 taps, content below 0.6 × flow_fs_hz/2
+    passes with a gain error below 1e-4 and residual images below -80 dB (measured in
+    ``tests/test_optics.py``); content nearer flow_fs_hz/2 is attenuated. The first and last
+    8 flow samples are approximate (end effects of the padding). Sample the flow at least 4× above
+    its highest frequency of interest. ln I is interpolated, then exponentiated: since ln I is
+    linear in h, this is the band-limited interpolation of h seen through Beer–Lambert.
 
     **Noise level.** The shot-noise variance is evaluated on the mean signal of blocks of about
     32 k samples (0.33 ms at 100 kHz), over which the light changes by well under 1% for flow
@@ -712,17 +745,7 @@ def detect(h_m: ArrayLike, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: flo
     nz = np.empty(block, dtype=np.float32)
     fr = np.empty((frames_per_block, p), dtype=np.float32)
     for j in range(n_probes):
-        xp = np.empty(n_in + pad_l + pad_r, dtype=np.float32)
-        row = logi[j]
-        xp[pad_l:pad_l + n_in] = row
-        if pad_l:  # odd reflection about the end points keeps value and slope continuous
-            idx = np.minimum(np.arange(pad_l, 0, -1), n_in - 1)
-            xp[:pad_l] = 2.0 * row[0] - row[idx]
-        if pad_r:
-            idx = np.maximum(n_in - 1 - np.arange(1, pad_r + 1), 0)
-            xp[pad_l + n_in:] = 2.0 * row[-1] - row[idx]
-        W = as_strided(xp, shape=(n_frames, G.shape[0]), strides=(q * xp.strides[0], xp.strides[0]),
-                       writeable=False)
+        W = _frames_view(logi[j], q, pad_l, pad_r, n_frames=n_frames, width=G.shape[0])
         for f0 in range(0, n_frames, frames_per_block):
             f1 = min(n_frames, f0 + frames_per_block)
             m0 = f0 * p
