@@ -193,6 +193,28 @@ COMMANDS.append(Command("analyze", "recordings -> harmonics -> growth rate and p
                         _add_analyze, _run_analyze))
 
 
+# ----------------------------------------------------------------------------- report
+def _run_report(args: argparse.Namespace) -> int:
+    from granchute.report import write_report
+
+    opts = {} if args.speed_guess_m_s is None else {"speed_guess_m_s": args.speed_guess_m_s}
+    written = write_report(args.sources, args.outdir, pdf=args.pdf, **opts)
+    for p in written:
+        print(p)
+    return 0
+
+
+def _add_report(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sources", nargs="+", metavar="OUTDIR_OR_RECORDING",
+                   help="campaign folders (from `granchute campaign -o`) or recording files")
+    p.add_argument("-o", "--outdir", required=True, metavar="FIGDIR", help="folder for the figures and tables")
+    p.add_argument("--pdf", action="store_true", help="write PDF beside each PNG")
+    p.add_argument("--speed-guess-m-s", type=float, help="phase-velocity guess for the recordings' cycle counts")
+
+
+COMMANDS.append(Command("report", "figures and tables of a campaign or of recordings", _add_report, _run_report))
+
+
 # ----------------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every registered subcommand."""

@@ -34,9 +34,10 @@ def save_figure(fig: Figure, path: str | Path, *, pdf: bool = False, dpi: int = 
     from granchute._fileio import atomic_path
 
     out = []
-    base = Path(path).with_suffix("")
+    p = Path(path)
+    stem = p.name[: -len(p.suffix)] if p.suffix.lower() in (".png", ".pdf") else p.name
     for ext in ("png", "pdf") if pdf else ("png",):
-        target = base.with_suffix(f".{ext}")
+        target = p.with_name(f"{stem}.{ext}")
         with atomic_path(target) as tmp:
             fig.savefig(tmp, format=ext, dpi=dpi, bbox_inches="tight")
         out.append(target)
@@ -192,7 +193,7 @@ def plot_neutral_curves(flows: pd.DataFrame, fits: Mapping[str, Any] | None = No
     f = flows.loc[ok, "cutoff_frequency_hz"].to_numpy(float)
     ef = flows.loc[ok, "cutoff_frequency_err_hz"].to_numpy(float) if "cutoff_frequency_err_hz" in flows else None
     fs = np.linspace(0, max(f.max() if f.size else 1.0, 1.0) * 1.1, 100)
-    for j, (col, scale, lab) in enumerate((("h_m", 1e3, "h [mm]"), ("froude", 1.0, "F"))):
+    for j, (col, scale, lab, unit) in enumerate((("h_m", 1e3, "h [mm]", " mm"), ("froude", 1.0, "F", ""))):
         a = ax[0, j]
         a.errorbar(flows.loc[ok, col] * scale, f, yerr=ef, fmt="o", ms=4, capsize=2, label="measured")
         name = "thickness" if col == "h_m" else "froude"
@@ -200,7 +201,7 @@ def plot_neutral_curves(flows: pd.DataFrame, fits: Mapping[str, Any] | None = No
             fit = (fits or {}).get(f"{name}_{form}")
             if fit is not None:
                 a.plot(fit.predict(fs) * scale, fs, style, lw=1,
-                       label=f"fit {form}: threshold {fit.intercept * scale:.4g}")
+                       label=f"fit {form}: threshold {fit.intercept * scale:.4g}{unit}")
         if theory is not None:
             a.plot(theory[col] * scale, theory["cutoff_frequency_hz"], "-", lw=1, color="0.3", label="theory")
         a.set(xlabel=lab, ylabel="f_c [Hz]", ylim=(0, None))

@@ -78,9 +78,10 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
             fig = plots.plot_dispersion(curves[lab], theo[lab], title=f"θ = {th.theta_deg:g}°, {lab}")
             written += plots.save_figure(fig, figs / f"dispersion_{tag}_F{row['froude']:.3f}", pdf=pdf)
         written += plots.save_figure(plots.plot_growth_rates(curves, theo), figs / f"growth_rates_{tag}", pdf=pdf)
-        hs = np.linspace(float(fl["h_m"].min()) * 0.7, float(fl["h_m"].max()) * 1.1, 80)
-        nc = theory.neutral_curve(mat, th.theta_deg, hs[hs > mat.min_flowing_thickness_m(th.theta_deg)],
-                                  alpha=alpha).to_frame()
+        hc = theory.critical_thickness_m(mat, th.theta_deg, alpha=alpha) or float(fl["h_m"].min()) * 0.5
+        h_lo = max(hc, float(mat.min_flowing_thickness_m(th.theta_deg))) * (1 + 1e-9)
+        hs = h_lo + (float(fl["h_m"].max()) * 1.1 - h_lo) * np.linspace(0, 1, 80) ** 2
+        nc = theory.neutral_curve(mat, th.theta_deg, hs, alpha=alpha).to_frame()
         written += plots.save_figure(plots.plot_neutral_curves(fl, th.fits, nc), figs / f"neutral_curves_{tag}",
                                      pdf=pdf)
         written.append(_write_csv(nc, figs / f"theory_neutral_curve_{tag}.csv"))

@@ -1,0 +1,50 @@
+"""`granchute report` on a campaign folder: every figure of the issue, as PNG (and PDF), with CSV tables."""
+
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from data_synth.theory_runs import planted_run
+from granchute.campaign import load_campaign, run_campaign
+from granchute.report import write_campaign_report
+
+DOC = {
+    "base": {"flow": {"material": "glass-beads", "model": "viscous"}, "forcing": {"amplitude_mm": 0.05},
+             "probes": {"x_m": [0.06, 0.16, 0.66]}, "record": {"duration_s": 10.0, "fs_hz": 100000, "seed": 1}},
+    "sweep": {"theta_deg": [29.0], "froude": [0.85, 0.95, 1.05],
+              "frequency_hz": [2.0, 4.0, 6.0, 8.0, 10.0, 12.0]},
+}
+
+
+@pytest.fixture(scope="module")
+def campaign_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("camp") / "o"
+    run_campaign(load_campaign(DOC), out, experiment=planted_run, workers=1, progress=False)
+    return out
+
+
+def test_campaign_report_writes_every_figure_and_table(campaign_dir, tmp_path):
+    written = write_campaign_report(campaign_dir, tmp_path / "figs", pdf=True)
+    names = {p.name for p in written}
+    for stem in ("growth_rates_theta29", "neutral_curves_theta29", "stability_diagram", "phase_velocity_vs_froude",
+                 "sigma_max_sand", "dispersion_theta29_F0.950"):
+        assert f"{stem}.png" in names and f"{stem}.pdf" in names, stem
+    for table in ("runs.csv", "flows.csv", "thresholds.csv", "theory_stability_diagram.csv"):
+        assert table in names
+    for p in written:
+        assert p.stat().st_size > 1000 or p.suffix == ".csv"
+    th = pd.read_csv(tmp_path / "figs" / "thresholds.csv")
+    assert th["critical_froude"].iloc[0] == pytest.approx(2 / 3, abs=0.02)
+
+
+def test_report_cli_and_bad_folder(campaign_dir, tmp_path):
+    p = subprocess.run([sys.executable, "-m", "granchute", "report", str(campaign_dir), "-o", str(tmp_path / "f")],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert len(list((tmp_path / "f").glob("*.png"))) >= 8
+    (tmp_path / "empty").mkdir()
+    p = subprocess.run([sys.executable, "-m", "granchute", "report", str(tmp_path / "empty"), "-o", str(tmp_path / "g")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 1 and "no campaign.json" in p.stderr and "Traceback" not in p.stderr
