@@ -552,7 +552,7 @@ def extract_harmonics(
     amplitudes. ``"fft"`` is the paper's way (§3.3): an FFT over the largest integer number of
     cycles, the record trimmed (integer samples per period) or resampled by a cubic spline onto
     an integer number of samples per period, so that each harmonic falls on a bin; drift is
-    removed by a polynomial fit first.
+    removed first by a polynomial fitted to the cycle means (which hold no harmonic).
 
     Errors (1σ) come from the noise around each harmonic — the residual power at (k ± ½) f0 in
     every block, which also holds for coloured noise (var ≈ G(f)/T) — and are inflated to the
@@ -693,23 +693,24 @@ def _lsq(y: NDArray[Any], fs: float, f0: float, *, K: int, D: int, cpb: int,
         h = h + Qr @ R[nb]
     yy = np.einsum("ij,ij->i", y, y, dtype=np.float64) if y.dtype == np.float64 else np.sum(
         y.astype(np.float64) ** 2, axis=1)
-    beta = np.empty((P_rows, P))
-    Ginv = np.empty((P_rows, P, P))
     n_good = np.full(P_rows, n)
-    for p in range(P_rows):
-        Gp = G
-        if mask is not None and mask[p].any():
-            idx = np.flatnonzero(mask[p])
-            X = _global_basis(idx, delta, D, w)
-            Gp = G - X.T @ X
-            n_good[p] = n - idx.size
+    masked_rows = [] if mask is None else [p for p in range(P_rows) if mask[p].any()]
+
+    def inverse(Gp: NDArray[np.float64], p: int) -> NDArray[np.float64]:
         try:
-            Gi = np.linalg.inv(Gp)
+            return np.linalg.inv(Gp)
         except np.linalg.LinAlgError as exc:
             raise RecordingError(f"probe {p}: the least-squares fit is singular (too few usable samples "
                                  f"for {K} harmonics and drift degree {D})") from exc
-        Ginv[p] = Gi
-        beta[p] = Gi @ h[p]
+
+    Ginv = np.broadcast_to(inverse(G, 0), (P_rows, P, P)).copy()
+    for p in masked_rows:
+        assert mask is not None
+        idx = np.flatnonzero(mask[p])
+        X = _global_basis(idx, delta, D, w)
+        Ginv[p] = inverse(G - X.T @ X, p)
+        n_good[p] = n - idx.size
+    beta = np.einsum("rij,rj->ri", Ginv, h)
     white = (yy - np.einsum("rp,rp->r", beta, h)) / np.maximum(n_good - P, 1)
     # local model coefficients of the global fit in each block; residual projections on sidebands
     Lc = np.einsum("bij,rj->rbi", R[:nb], beta)  # (P_rows, nb, P)
@@ -817,10 +818,14 @@ def _fft_bins(y: NDArray[Any], fs: float, f0: float, *, K: int, D: int,
         z = spl(t_new)
     Mn = z.shape[1]
     if D >= 0:
+        # drift from the cycle means, which hold no harmonic at all over whole periods: a polynomial
+        # fitted to the samples themselves would absorb part of each harmonic
         u = np.linspace(-1.0, 1.0, Mn)
-        V = np.polynomial.legendre.legvander(u, D)
-        coef, *_ = np.linalg.lstsq(V, z.T, rcond=None)
-        z = z - (V @ coef).T
+        means = z.reshape(P_rows, n_cyc, pp).mean(axis=2)
+        uc = u.reshape(n_cyc, pp).mean(axis=1)
+        deg = min(D, n_cyc - 1)
+        coef, *_ = np.linalg.lstsq(np.polynomial.legendre.legvander(uc, deg), means.T, rcond=None)
+        z = z - (np.polynomial.legendre.legvander(u, deg) @ coef).T
     X = _fft.rfft(z)
     kb = np.arange(1, K + 1) * n_cyc
     c = 2.0 * X[:, kb] / Mn  # X = M c / 2 for y = Re(c e^{iωt})
