@@ -264,15 +264,26 @@ class Material:
 
 GLASS_BEADS = Material(
     name="glass-beads", d_m=0.5e-3, L_over_d=1.65, delta1_deg=20.90, delta2_deg=32.76,
-    beta=0.136, gamma=0.0, la_over_d=7.40,
+    beta=0.136, gamma=0.0, la_over_d=7.40, delta3_deg=22.2,
 )
-"""Glass beads, d = 0.5 mm (Forterre & Pouliquen 2003, figures 3-4 and eq. 4.18)."""
+"""Glass beads, d = 0.5 mm (Forterre & Pouliquen 2003, figures 3-4 and eq. 4.18).
+
+``delta3_deg = 22.2``: the static-branch angle of mu_start(h) (the h_start curve), taken 1.3 deg above
+delta1 as Pouliquen & Forterre (2002, JFM 453) report for their 0.5 mm glass beads (delta3 = 22.2 deg
+with delta1 = 21 deg; value as recalled, not re-checked against that paper here). ``kappa = 1e-3`` is
+their interpolation exponent.
+"""
 
 SAND = Material(
     name="sand", d_m=0.8e-3, L_over_d=2.03, delta1_deg=27.0, delta2_deg=43.4,
-    beta=0.65, gamma=0.77, la_over_d=1.82,
+    beta=0.65, gamma=0.77, la_over_d=1.82, delta3_deg=28.8,
 )
-"""Sand, d = 0.8 mm (Forterre & Pouliquen 2003, figures 3-4 and eq. 6.1)."""
+"""Sand, d = 0.8 mm (Forterre & Pouliquen 2003, figures 3-4 and eq. 6.1).
+
+``delta3_deg = 28.8``: no measurement exists for this sand; it is an assumption, the beads' offset
+scaled by the friction range, delta3 = delta1 + 0.11 (delta2 - delta1). The static branch joins the
+flowing law at u = 0 (h = gamma h_stop / beta) for sand: see :mod:`granchute.chute.friction`.
+"""
 
 MATERIALS: dict[str, Material] = {m.name: m for m in (GLASS_BEADS, SAND)}
 """Registry of named materials."""
