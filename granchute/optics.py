@@ -177,8 +177,11 @@ class Calibration:
     method : {"nonlinear", "log-linear"}
         Fit used.
     absolute_sigma : bool
-        Whether the errors were taken as absolute (True) or the covariance was scaled by the
-        reduced chi² (False).
+        Whether the final weights were taken as absolute errors (True: given so, or completed by
+        the fitted relative scatter) or the covariance was scaled by the reduced chi² (False).
+    relative_scatter : float
+        The relative scatter r of the points beyond their given errors (``scatter="relative"``),
+        or, without errors, the rms relative residual sqrt(chi²/dof).
     by_layer : dict
         When layer labels were given: label -> (L_a, L_a error) [m] of a separate fit of that
         label's points (the paper's static vs flowing collapse check). Labels with fewer than three
@@ -195,6 +198,7 @@ class Calibration:
     n_points: int
     method: CalibrationMethod
     absolute_sigma: bool
+    relative_scatter: float = 0.0
     by_layer: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     @property
@@ -223,6 +227,7 @@ class Calibration:
             "covariance": self.covariance.tolist(), "correlation": self.correlation,
             "chi2": self.chi2, "dof": self.dof, "reduced_chi2": None if self.dof == 0 else self.reduced_chi2,
             "n_points": self.n_points, "method": self.method, "absolute_sigma": self.absolute_sigma,
+            "relative_scatter": self.relative_scatter,
             "by_layer": {k: {"la_m": v[0], "la_err_m": v[1]} for k, v in self.by_layer.items()},
         }
 
@@ -239,7 +244,8 @@ def _wls_log(h: FloatArray, y: FloatArray, w: FloatArray) -> tuple[FloatArray, F
 
 def fit_calibration(h_m: ArrayLike, intensity: ArrayLike, *, intensity_err: ArrayLike | None = None,
                     dark: float = 0.0, method: CalibrationMethod = "nonlinear",
-                    absolute_sigma: bool = False, layer: Sequence[str] | None = None) -> Calibration:
+                    absolute_sigma: bool = False, scatter: Literal["relative", "none"] = "relative",
+                    layer: Sequence[str] | None = None) -> Calibration:
     """Fit I = I0 exp(-h/L_a) to (h, I) pairs, with the covariance of (I0, L_a).
 
     The procedure of Forterre & Pouliquen (2003), figure 4: the mean light through uniform layers
@@ -262,9 +268,15 @@ def fit_calibration(h_m: ArrayLike, intensity: ArrayLike, *, intensity_err: Arra
         log-linear fit). ``"log-linear"``: weighted least squares on ln I with weights (I/σ_I)²
         (first-order error propagation); unbiased to O(σ²/I²).
     absolute_sigma : bool, keyword-only
-        If True, ``intensity_err`` are taken as absolute 1σ errors; if False (default), the
-        covariance is scaled by the reduced chi², which also absorbs scatter the errors do not
-        describe (lamp drift between points, thickness errors).
+        If True, ``intensity_err`` are taken as the whole 1σ errors. If False (default), the
+        points may scatter more than their errors say (lamp drift between points, errors of the
+        independent thickness measurement): see ``scatter``.
+    scatter : {"relative", "none"}, keyword-only
+        With ``intensity_err`` and ``absolute_sigma=False``: ``"relative"`` (default) adds in
+        quadrature an extra scatter proportional to I (drift and thickness errors both are), of
+        the relative size r that makes chi² equal its degrees of freedom (r = 0 when the errors
+        already explain the scatter), and reports r as ``relative_scatter``; ``"none"`` keeps
+        the weights and scales the covariance by the reduced chi².
     layer : sequence of str, optional
         A label per point, e.g. ``"static"`` / ``"flowing"``; each label with three or more points
         is also fitted alone and reported in :attr:`Calibration.by_layer`.
@@ -307,14 +319,31 @@ def fit_calibration(h_m: ArrayLike, intensity: ArrayLike, *, intensity_err: Arra
         rel = sig / i
     if method not in ("nonlinear", "log-linear"):
         raise PhysicsDomainError(f"method={method!r} is not one of ('nonlinear', 'log-linear')")
+    if scatter not in ("relative", "none"):
+        raise PhysicsDomainError(f"scatter={scatter!r} is not one of ('relative', 'none')")
+    dof = h.size - 2
+    r_scatter = 0.0
+    if sig is not None and not absolute_sigma and scatter == "relative" and dof > 0:
+        # extra scatter proportional to I (lamp drift between points, thickness errors), sized so chi2 = dof
+        def excess(r: float) -> float:
+            return _wls_log(h, np.log(i), 1.0 / (rel**2 + r * r))[2] - dof
 
+        if excess(0.0) > 0:
+            from scipy.optimize import brentq
+
+            hi_r = 1e-3
+            while excess(hi_r) > 0 and hi_r < 10:
+                hi_r *= 4
+            r_scatter = float(brentq(excess, 0.0, hi_r, xtol=1e-12, rtol=1e-10))
+        rel = np.sqrt(rel**2 + r_scatter**2)
+        sig = rel * i
+        absolute_sigma = True
     # log-linear: ln I = ln I0 - h / L_a, weights 1 / (sigma_I / I)^2
     p, cov_ab, chi2 = _wls_log(h, np.log(i), 1.0 / rel**2)
     a, b = float(p[0]), float(p[1])
     if not b < 0:
         raise PhysicsDomainError(f"the fitted slope d ln I / dh = {b:g} /m is not negative: the light does not "
                                  f"decrease with thickness; check the h_m and intensity pairing")
-    dof = h.size - 2
     i0, la = math.exp(a), -1.0 / b
     # Jacobian of (I0, La) wrt (a, b)
     J = np.array([[i0, 0.0], [0.0, 1.0 / b**2]])
@@ -337,6 +366,8 @@ def fit_calibration(h_m: ArrayLike, intensity: ArrayLike, *, intensity_err: Arra
         raise PhysicsDomainError(f"fitted L_a={la:g} m is not positive; check the data")
     if not absolute_sigma and dof > 0:
         cov = cov * (chi2 / dof)
+        if sig is None:
+            r_scatter = math.sqrt(chi2 / dof)
     by_layer: dict[str, tuple[float, float]] = {}
     if layer is not None:
         labels = np.asarray(list(layer), dtype=object)
@@ -346,11 +377,11 @@ def fit_calibration(h_m: ArrayLike, intensity: ArrayLike, *, intensity_err: Arra
             m = labels == lab
             if np.count_nonzero(m) >= 3 and np.ptp(h[m]) > 0:
                 sub = fit_calibration(h[m], i[m], intensity_err=None if sig is None else sig[m], method=method,
-                                      absolute_sigma=absolute_sigma)
+                                      absolute_sigma=absolute_sigma, scatter=scatter)
                 by_layer[str(lab)] = (sub.la_m, sub.la_err_m)
     return Calibration(i0=i0, la_m=la, i0_err=math.sqrt(cov[0, 0]), la_err_m=math.sqrt(cov[1, 1]),
                        covariance=cov, chi2=chi2, dof=dof, n_points=int(h.size), method=method,
-                       absolute_sigma=absolute_sigma, by_layer=by_layer)
+                       absolute_sigma=absolute_sigma, relative_scatter=r_scatter, by_layer=by_layer)
 
 
 # =============================================================================== detector
@@ -745,7 +776,11 @@ def detect(h_m: ArrayLike, /, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: 
     nz = np.empty(block, dtype=np.float32)
     fr = np.empty((frames_per_block, p), dtype=np.float32)
     for j in range(n_probes):
-        W = _frames_view(logi[j], q, pad_l, pad_r, n_frames=n_frames, width=G.shape[0])
+        # interpolate ln I about its mean (float32 then keeps ~1e-7 of the light), scale back after exp
+        c0 = float(np.mean(logi[j]))
+        scale = math.exp(c0)
+        W = _frames_view(logi[j] - c0, q, pad_l, pad_r, n_frames=n_frames, width=G.shape[0])
+        table_j = None if table is None else table * np.float32(scale)
         for f0 in range(0, n_frames, frames_per_block):
             f1 = min(n_frames, f0 + frames_per_block)
             m0 = f0 * p
@@ -755,14 +790,15 @@ def detect(h_m: ArrayLike, /, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: 
             np.matmul(W[f0:f1], G, out=frv)
             sb = s[:nb]
             np.exp(frv.reshape(-1)[:nb], out=sb)
-            if has_flicker:
-                if table is not None:
-                    k0 = m0 % P
-                    sb *= table[k0:k0 + nb]
-                else:
-                    ph64 = 2.0 * math.pi * d.flicker_hz * (np.arange(m0, m1) / fs)
-                    sb *= (1.0 + d.flicker_rel * np.cos(ph64 + phases[0])
-                           + d.flicker_harmonic_rel * np.cos(2.0 * ph64 + phases[1])).astype(np.float32)
+            if table_j is not None:
+                k0 = m0 % P
+                sb *= table_j[k0:k0 + nb]
+            elif has_flicker:
+                ph64 = 2.0 * math.pi * d.flicker_hz * (np.arange(m0, m1) / fs)
+                sb *= (scale * (1.0 + d.flicker_rel * np.cos(ph64 + phases[0])
+                                + d.flicker_harmonic_rel * np.cos(2.0 * ph64 + phases[1]))).astype(np.float32)
+            else:
+                sb *= np.float32(scale)
             offset = dark_c
             if noisy:
                 # the shot-noise variance follows the signal block by block (a block lasts ~0.3 ms at
