@@ -698,7 +698,7 @@ def _lsq(y: NDArray[Any], fs: float, f0: float, *, K: int, D: int, cpb: int,
 
     def inverse(Gp: NDArray[np.float64], p: int) -> NDArray[np.float64]:
         try:
-            return np.linalg.inv(Gp)
+            return np.asarray(np.linalg.inv(Gp), dtype=np.float64)
         except np.linalg.LinAlgError as exc:
             raise RecordingError(f"probe {p}: the least-squares fit is singular (too few usable samples "
                                  f"for {K} harmonics and drift degree {D})") from exc

@@ -12,8 +12,8 @@ import textwrap
 
 import numpy as np
 import pytest
-from data_synth.planted import planted_recording
 
+from data_synth.planted import planted_recording
 from granchute import dispersion
 from granchute.recording import Recording, write_recording
 from tests._chain_synth import sigma, v_phi
@@ -108,7 +108,8 @@ def test_bounded_memory_equals_in_memory(tmp_path):
     path = tmp_path / "big.npz"
     write_recording(rec, path)
     assert path.stat().st_size > 110e6
-    mem = dispersion.analyze_recording(rec, harmonics=3, block=50, broadband=False, chunk_samples=1 << 18).to_dict()
+    mem = dispersion.analyze_recording(rec, harmonics=3, block=50, broadband=False,
+                                      chunk_samples=1 << 18).to_dict()
     del big, rec
     child = textwrap.dedent(f"""
         import json, resource, sys
