@@ -100,8 +100,9 @@ def test_unresolved_cycle_count_is_null_with_a_warning_and_a_guess_resolves_it()
 
 
 def test_bounded_memory_equals_in_memory(tmp_path):
-    """A 120 MB recording (3 probes: cycles fixed progressively) analysed by a child whose data segment is limited to 90 MB above its
-    imports (which cannot even load the samples) gives the in-memory numbers."""
+    """A 120 MB recording (3 probes: cycles fixed progressively) analysed by a child whose data
+    segment is limited to 90 MB above its imports (it cannot even load the samples) gives the
+    in-memory numbers."""
     base = _planted((0.06, 0.10, 0.66), duration_s=20.0, fs_hz=10000.0)
     big = np.tile(base.intensity, (1, 100))  # 100 whole cycles per tile: harmonics stay continuous
     rec = Recording(intensity=big, fs_hz=base.fs_hz, probe_x_m=base.probe_x_m, la_m=base.la_m, forcing_hz=5.0)
