@@ -17,6 +17,7 @@ import numpy as np
 from granchute import theory
 
 SIGMA_ERR_PER_M = 0.05
+"""1-sigma error of sigma for a 10 s record; it scales as (10 s / duration)^(1/2), as statistics do."""
 VPHI_REL_ERR = 1e-3
 
 
@@ -33,11 +34,13 @@ def planted_run(scene: dict[str, Any], speed_guess_m_s: float | None,
                            alpha=flow.get("alpha", 1.0), model=flow.get("model", "viscous"))
     curve = theory.dispersion(st, [f])
     rng = np.random.default_rng(int(scene["record"]["seed"]))
-    sigma = float(curve.sigma_per_m[0]) + rng.normal(0, SIGMA_ERR_PER_M)
-    v = float(curve.phase_velocity_m_s[0]) * (1 + rng.normal(0, VPHI_REL_ERR))
+    scale = (10.0 / float(scene["record"].get("duration_s", 10.0))) ** 0.5
+    s_err, v_err = SIGMA_ERR_PER_M * scale, VPHI_REL_ERR * scale
+    sigma = float(curve.sigma_per_m[0]) + rng.normal(0, s_err)
+    v = float(curve.phase_velocity_m_s[0]) * (1 + rng.normal(0, v_err))
     return [{"recording": None, "harmonic": 1, "frequency_hz": f, "probe_indices": [0, 1, 2], "method": "fit",
-             "extraction": "lsq", "sigma_per_m": sigma, "sigma_err_per_m": SIGMA_ERR_PER_M,
-             "phase_velocity_m_s": v, "phase_velocity_err_m_s": VPHI_REL_ERR * v,
+             "extraction": "lsq", "sigma_per_m": sigma, "sigma_err_per_m": s_err,
+             "phase_velocity_m_s": v, "phase_velocity_err_m_s": v_err * v,
              "cycle_resolution": speed_guess_source, "cycle_margin": None,
              "froude": st.froude, "h_m": st.h_m, "velocity_m_s": st.u_m_s,
              "speed_guess_m_s": speed_guess_m_s, "speed_guess_source": speed_guess_source}]
