@@ -307,10 +307,10 @@ def counts_to_dh(
         if bad is not None and bad.any():
             any_masked = True
             x[bad] = 0
-            g = (~bad).reshape(n_probes, -1, b).astype(ftype) @ ones
+            g = ((~bad).astype(ftype).reshape(-1, b) @ ones).reshape(n_probes, -1)
         else:
             g = None
-        s = x.reshape(n_probes, -1, b) @ ones
+        s = (x.reshape(-1, b) @ ones).reshape(n_probes, -1)
         sums.append(s)
         goods.append(g if g is not None else np.full(s.shape, b, dtype=ftype))
     if n_probes < 0 or not sums:
@@ -684,8 +684,9 @@ def _lsq(y: NDArray[Any], fs: float, f0: float, *, K: int, D: int, cpb: int,
     # block -> global maps R_b (local coefs = R_b @ global coefs)
     starts = np.arange(nb + (1 if r else 0)) * L
     R = _block_maps(starts, delta, D, w)  # (nb', P, P)
-    G = np.einsum("bip,iq,bqj->pj", R[:nb], M, R[:nb])
-    h = np.einsum("bip,rbi->rp", R[:nb], Q[:, :, :P])
+    Rb = R[:nb]
+    G = (np.matmul(Rb.transpose(0, 2, 1), M) @ Rb).sum(axis=0)
+    h = np.tensordot(Q[:, :, :P], Rb, axes=([1, 2], [0, 1]))
     if r:
         Wr = W64[:r, :P]
         Qr = y[:, nb * L:].astype(np.float64) @ Wr
@@ -713,9 +714,9 @@ def _lsq(y: NDArray[Any], fs: float, f0: float, *, K: int, D: int, cpb: int,
     beta = np.einsum("rij,rj->ri", Ginv, h)
     white = (yy - np.einsum("rp,rp->r", beta, h)) / np.maximum(n_good - P, 1)
     # local model coefficients of the global fit in each block; residual projections on sidebands
-    Lc = np.einsum("bij,rj->rbi", R[:nb], beta)  # (P_rows, nb, P)
+    Lc = np.einsum("bij,rj->rbi", R[:nb], beta, optimize=True)  # (P_rows, nb, P)
     C_sm = W64[:, P:].T @ W64[:, :P]
-    res_side = Q[:, :, P:] - np.einsum("si,rbi->rbs", C_sm, Lc)
+    res_side = Q[:, :, P:] - Lc @ C_sm.T
     norms = np.sum(W64[:, P:] ** 2, axis=0)
     blk_bad: NDArray[np.bool_] = np.zeros((P_rows, nb), dtype=bool)
     if mask is not None:
