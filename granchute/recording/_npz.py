@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import struct
 import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -23,6 +24,10 @@ from granchute.errors import RecordingError
 from granchute.recording._core import Recording, RecordingHeader, flat_metadata, recording_from_arrays
 
 __all__ = ["iter_npz_chunks", "read_npz", "read_npz_header", "write_npz"]
+
+# what zipfile, zlib and numpy raise on a truncated or corrupt archive (found by fuzzing)
+_BROKEN = (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, zlib.error, struct.error, KeyError,
+           NotImplementedError, RuntimeError, UnicodeDecodeError, OverflowError)
 
 _MEMBER = "intensity.npy"
 
@@ -62,7 +67,7 @@ def _open_zip(path: Path) -> zipfile.ZipFile:
         raise RecordingError(f"{src}: no such recording file")
     try:
         return zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+    except (*_BROKEN, ValueError) as exc:
         raise RecordingError(f"{src}: not a readable .npz file (truncated or corrupt?): {exc}; "
                              f"re-export or re-copy it") from exc
 
@@ -78,7 +83,7 @@ def _load_member(z: zipfile.ZipFile, name: str, src: str) -> NDArray[Any]:
                 f"{src}: array {key!r} is an object array, which granchute never unpickles; "
                 f"re-save it as a numeric array") from exc
         raise RecordingError(f"{src}: array {key!r} is unreadable (truncated or corrupt?): {exc}") from exc
-    except (zipfile.BadZipFile, OSError, EOFError, struct.error) as exc:
+    except _BROKEN as exc:
         raise RecordingError(f"{src}: array {key!r} is unreadable (truncated or corrupt?): {exc}; "
                              f"re-export or re-copy the file") from exc
 
@@ -99,7 +104,7 @@ def _npy_header(z: zipfile.ZipFile, src: str) -> tuple[tuple[int, ...], bool, np
             else:
                 shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
             header_len = fh.tell()
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+    except (*_BROKEN, ValueError) as exc:
         raise RecordingError(f"{src}: array 'intensity' has an unreadable header (truncated or corrupt?): {exc}") \
             from exc
     if dtype.hasobject:
@@ -169,8 +174,12 @@ def read_npz(path: str | Path, *, mmap: bool = False, **overrides: Any) -> Recor
             if offset is None:
                 raise RecordingError(f"{src}: a compressed .npz cannot be memory-mapped; read it whole, iterate with "
                                      f"iter_chunks(), or re-write it uncompressed (write_npz(..., compress=False))")
-            data["intensity"] = np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=shape,
-                                          order="F" if fortran else "C")
+            try:
+                data["intensity"] = np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=shape,
+                                              order="F" if fortran else "C")
+            except (ValueError, OSError) as exc:
+                raise RecordingError(f"{src}: array 'intensity' is truncated ({exc}); re-export or re-copy the file") \
+                    from exc
         elif _MEMBER in z.namelist():
             data["intensity"] = _load_member(z, _MEMBER, src)
     return recording_from_arrays(data, src, overrides, check_samples=not mmap)
@@ -202,7 +211,10 @@ def iter_npz_chunks(path: str | Path, header: RecordingHeader, chunk_samples: in
                     yield buf
             return
         # compressed: one decompressing stream per probe row (or one for Fortran order)
-        streams = [z.open(_MEMBER) for _ in range(1 if fortran else n_probes)]
+        try:
+            streams = [z.open(_MEMBER) for _ in range(1 if fortran else n_probes)]
+        except _BROKEN as exc:
+            raise RecordingError(f"{src}: array 'intensity' is unreadable (truncated or corrupt?): {exc}") from exc
         try:
             for k, st in enumerate(streams):
                 _skip(st, header_len + (0 if fortran else k * n * item), src)
@@ -225,7 +237,10 @@ def iter_npz_chunks(path: str | Path, header: RecordingHeader, chunk_samples: in
 def _skip(fh: IO[bytes], nbytes: int, src: str) -> None:
     left = nbytes
     while left > 0:
-        got = fh.read(min(left, 1 << 22))
+        try:
+            got = fh.read(min(left, 1 << 22))
+        except _BROKEN as exc:
+            raise RecordingError(f"{src}: array 'intensity' is unreadable (truncated or corrupt?): {exc}") from exc
         if not got:
             raise RecordingError(f"{src}: array 'intensity' is truncated; re-export or re-copy the file")
         left -= len(got)
@@ -238,7 +253,7 @@ def _read_into(fh: IO[bytes], out: NDArray[Any], src: str) -> None:
     while got < len(view):
         try:
             r = fh.readinto(view[got:])  # type: ignore[attr-defined]
-        except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        except _BROKEN as exc:
             raise RecordingError(f"{src}: array 'intensity' is unreadable (truncated or corrupt?): {exc}") from exc
         if not r:
             raise RecordingError(f"{src}: array 'intensity' is truncated; re-export or re-copy the file")
