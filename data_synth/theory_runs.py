@@ -38,7 +38,7 @@ def planted_run(scene: dict[str, Any], speed_guess_m_s: float | None,
     s_err, v_err = SIGMA_ERR_PER_M * scale, VPHI_REL_ERR * scale
     sigma = float(curve.sigma_per_m[0]) + rng.normal(0, s_err)
     v = float(curve.phase_velocity_m_s[0]) * (1 + rng.normal(0, v_err))
-    return [{"recording": None, "harmonic": 1, "frequency_hz": f, "probe_indices": [0, 1, 2], "method": "fit",
+    return [{"recording": None, "harmonic": 1, "frequency_hz": f, "probe_indices": "0,1,2", "method": "fit",
              "extraction": "lsq", "sigma_per_m": sigma, "sigma_err_per_m": s_err,
              "phase_velocity_m_s": v, "phase_velocity_err_m_s": v_err * v,
              "cycle_resolution": speed_guess_source, "cycle_margin": None,

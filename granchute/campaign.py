@@ -213,18 +213,18 @@ def run_experiment(scene: dict[str, Any], speed_guess_m_s: float | None,
     from granchute import dispersion
     from granchute import scene as scene_mod
 
-    sc = scene_mod.load_scene(scene)
-    rec = scene_mod.run_scene(sc)
+    rec = scene_mod.run_scene(scene_mod.load_scene(scene))
     table = dispersion.analyze_recording(rec, speed_guess_m_s=speed_guess_m_s)
-    rows = table.to_dict()
     truth = rec.truth() or {}
-    base = truth.get("base_state", {})
+    rows = table.to_dict()
     for row in rows:
-        row["froude"] = base.get("froude")
-        row["h_m"] = base.get("h_m")
-        row["velocity_m_s"] = base.get("velocity_m_s")
+        row["probe_indices"] = ",".join(str(i) for i in row["probe_indices"])
+        row["froude"] = truth.get("froude")
+        row["h_m"] = truth.get("h_m")
+        row["velocity_m_s"] = truth.get("velocity_m_s")
         row["speed_guess_m_s"] = speed_guess_m_s
         row["speed_guess_source"] = speed_guess_source
+        row["warnings"] = " | ".join(table.warnings)
     return rows
 
 

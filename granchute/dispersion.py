@@ -17,14 +17,21 @@ and probe, relative to the most upstream probe, by the first of these that is sa
 2. ``"broadband"``: the cross-spectral phase of broadband content (natural noise, transients)
    integrated up from f = 0 (:func:`granchute.signal.cross_spectral_phase`) — the phase delay,
    not the group delay that a cross-correlation gives (REFERENCE §5: the two differ by 2–8 % at
-   1–3 Hz, a wrong cycle at 40 cycles).
+   1–3 Hz, a wrong cycle at 40 cycles). Used only when that content propagates
+   (:attr:`granchute.signal.CrossPhase.propagating`): common-mode lamp drift and detector noise
+   carry no delay and would give a zero cycle count.
 3. ``"progressive"`` (harmonic chain): for the probe next to the reference, the lower harmonic's
    phase scaled by k/(k − 1), when the assumed dispersion (``dispersion_tolerance``) cannot move it
    by half a cycle.
-4. ``"close-pair"``: for the fundamental at the probe next to the reference, the premise that the
-   pair is less than one wavelength apart and waves travel downstream, 0 < Δφ < 2π (used by
-   default only with ≥ 3 probes whose closest pair is at most a third of the array).
-5. ``"speed-guess"``: the user's phase-velocity guess (``--speed-guess-m-s``).
+4. ``"speed-guess"``: the user's phase-velocity guess (``--speed-guess-m-s``), or the one a
+   campaign passes from the previous frequency on the same flow. An explicit prior comes before
+   the close-pair premise, which fails silently once the closest pair spans more than a wavelength.
+5. ``"close-pair"``: for the fundamental at the probe next to the reference, the premise that the
+   pair is less than one wavelength apart, 0 < Δφ < 2π (used by default only with ≥ 3 probes whose
+   closest pair is at most a third of the array).
+
+Every method must give a positive phase delay (Δφ > 0 for a downstream probe): forced waves travel
+downstream.
 
 The margin reported is 0.5 − |residual| in cycles (how far the measured phase is from the
 ambiguity with the next cycle count). When no method is safe the phase velocity is ``None`` with a
@@ -264,37 +271,37 @@ def resolve_cycles(
                 pred = kap * dx
                 n, mg = _check(pred - dw)
                 u = 3 * math.hypot(kap_err * dx, stat) / (2 * np.pi)
-                if u < 0.5 and mg >= margin_min:
+                if u < 0.5 and mg >= margin_min and dw + 2 * np.pi * n > 0:
                     chosen = ("progressive", dw + 2 * np.pi * n, mg)
-            # 2. broadband cross-spectral phase
+            # 2. broadband cross-spectral phase, when the broadband content propagates
             if chosen is None:
                 cp = broadband(p)
-                th = cp.phase_at(f) if cp is not None else None
+                th = cp.phase_at(f) if cp is not None and cp.propagating else None
                 if cp is not None and th is not None and cp.gap_fraction(f) <= 0.5:
                     n, mg = _check(th - dw)
-                    if mg >= margin_min:
+                    if mg >= margin_min and dw + 2 * np.pi * n > 0:
                         chosen = ("broadband", dw + 2 * np.pi * n, mg)
             # 3. harmonic chain at the probe next to the reference
             if chosen is None and p == order[1] and k > 0 and np.isfinite(phase[p, k - 1]):
                 pred = phase[p, k - 1] * (k + 1) / k
                 n, mg = _check(pred - dw)
                 u = dispersion_tolerance * abs(pred) / (2 * np.pi) + 3 * stat * (k + 1) / k / (2 * np.pi)
-                if u < 0.5 and mg >= margin_min:
+                if u < 0.5 and mg >= margin_min and dw + 2 * np.pi * n > 0:
                     chosen = ("progressive", dw + 2 * np.pi * n, mg)
-            # 4. close-pair premise 0 < Δφ < 2π at the fundamental
-            if chosen is None and premise and k == 0 and p == order[1]:
-                un = dw if dw > 0 else dw + 2 * np.pi
-                mg = min(0.5, 1.0 - un / (2 * np.pi))
-                if mg >= margin_min:
-                    chosen = ("close-pair", un, mg)
-            # 5. speed guess
+            # 4. speed guess
             guess_n = None
             if speed_guess_m_s is not None and speed_guess_m_s > 0 and dx > 0:
                 pred = 2 * np.pi * f * dx / speed_guess_m_s
                 gn, gmg = _check(pred - dw)
                 guess_n = (gn, gmg)
-                if chosen is None and gmg >= margin_min:
+                if chosen is None and gmg >= margin_min and dw + 2 * np.pi * gn > 0:
                     chosen = ("speed-guess", dw + 2 * np.pi * gn, gmg)
+            # 5. close-pair premise 0 < Δφ < 2π at the fundamental
+            if chosen is None and premise and k == 0 and p == order[1]:
+                un = dw if dw > 0 else dw + 2 * np.pi
+                mg = min(0.5, 1.0 - un / (2 * np.pi))
+                if mg >= margin_min:
+                    chosen = ("close-pair", un, mg)
             if chosen is None:
                 continue
             mname, un, mg = chosen

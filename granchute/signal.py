@@ -1116,12 +1116,25 @@ class CrossPhase:
         Bins whose increment came from a coherent window (the rest were interpolated).
     consistency : ndarray
         Mean resultant length of the normalised increments in each window (0 … 1).
+    delay_s : float
+        Bulk delay of b on a from the phase-transform cross-correlation [s] (> 0 downstream).
+    significance : float
+        Height of that correlation peak in units of the correlation's RMS: a propagating broadband
+        signal stands far above ~5 (the largest of many noise values); detector noise alone does not.
     """
 
     frequency_hz: NDArray[np.float64]
     phase_rad: NDArray[np.float64]
     reliable: NDArray[np.bool_]
     consistency: NDArray[np.float64]
+    delay_s: float = 0.0
+    significance: float = 0.0
+
+    @property
+    def propagating(self) -> bool:
+        """Whether the broadband content is a wave travelling downstream: a significant (> 8 RMS),
+        positive delay. Common-mode content (lamp drift, flicker) has zero delay and fails this."""
+        return self.delay_s > 0 and self.significance > 8.0
 
     def phase_at(self, f_hz: float) -> float | None:
         """θ(f) [rad] by linear interpolation, or None beyond the last reliable bin."""
@@ -1235,6 +1248,8 @@ def cross_spectral_phase(
     G = np.nan_to_num(G)
     r = np.fft.irfft(G, nfull)
     lag = int(np.argmax(r[: nfull // 2]))  # waves travel downstream: b lags a by lag samples
+    r_rms = float(np.sqrt(np.mean(r * r)))
+    significance = float(r[lag] / r_rms) if r_rms > 0 else 0.0
     # 2. align b on a by that delay, so that what is left to unwrap is a small residual phase
     S, f, good = spectrum(a[: a.size - lag], b[lag:], "tukey")
     bulk = 2 * np.pi * f * lag / fs_hz
@@ -1253,9 +1268,9 @@ def cross_spectral_phase(
     idx = np.flatnonzero(rel)
     if idx.size == 0:
         return CrossPhase(frequency_hz=f, phase_rad=bulk, reliable=np.zeros(f.size, dtype=bool),
-                          consistency=np.concatenate([[0.0], cons]))
+                          consistency=np.concatenate([[0.0], cons]), delay_s=lag / fs_hz, significance=significance)
     inc_f = np.interp(np.arange(inc.size), idx, inc[idx])  # bridges gaps; constant below the first
     theta = np.concatenate([[0.0], np.cumsum(inc_f)]) + bulk
     reliable = np.concatenate([[False], rel])
     return CrossPhase(frequency_hz=f, phase_rad=theta, reliable=reliable,
-                      consistency=np.concatenate([[0.0], cons]))
+                      consistency=np.concatenate([[0.0], cons]), delay_s=lag / fs_hz, significance=significance)
