@@ -718,7 +718,7 @@ def detect(h_m: ArrayLike, /, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: 
     its highest frequency of interest. ln I is interpolated, then exponentiated: since ln I is
     linear in h, this is the band-limited interpolation of h seen through Beer–Lambert.
 
-    **Noise level.** The shot-noise variance is evaluated on the mean signal of blocks of about
+    **Noise level.** The shot-noise variance is evaluated on the mid-range signal of blocks of
     32 k samples (0.33 ms at 100 kHz), over which the light changes by well under 1% for flow
     content below 100 Hz; its effect on the noise sd is then below 1e-3 of itself.
 
@@ -802,12 +802,14 @@ def detect(h_m: ArrayLike, /, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: 
             offset = dark_c
             if noisy:
                 # the shot-noise variance follows the signal block by block (a block lasts ~0.3 ms at
-                # 100 kHz; a 10 Hz wave of 10% light modulation changes the light by 0.2% in one)
-                sd = math.sqrt(e2 + k_shot * float(np.mean(sb)))
+                # 100 kHz; a 10 Hz wave of 10% light modulation changes the light by 0.2% in one);
+                # the block's mid-range stands for its mean (max and min are SIMD reductions, mean is not)
+                level = 0.5 * (float(sb.max()) + float(sb.min()))
+                sd = math.sqrt(e2 + k_shot * level)
                 nzb = nz[:nb]
                 if ih:  # Gaussian quantiles of 16-bit uniforms: four draws per random word
                     u16 = bitgen.random_raw((nb + 3) // 4).view(np.uint16)[:nb]
-                    np.take(qtable, u16, out=nzb)
+                    np.take(qtable, u16, out=nzb, mode="wrap")  # indices < 65536: no bounds check needed
                     nzb *= np.float32(sd)
                 else:
                     rng.standard_normal(nb, dtype=np.float32, out=nzb)
@@ -815,11 +817,11 @@ def detect(h_m: ArrayLike, /, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: 
                 sb += nzb
             sb += np.float32(offset)
             np.rint(sb, out=sb)
-            if sb.max() >= cmax:
+            hi, lo = sb.max(), sb.min()
+            if hi >= cmax or lo <= cmin:  # rare: count, then clip (skipped otherwise)
                 n_sat[j] += np.count_nonzero(sb >= cmax)
-            if sb.min() <= cmin:
                 n_clip[j] += np.count_nonzero(sb <= cmin)
-            np.clip(sb, cmin, cmax, out=sb)
+                np.clip(sb, cmin, cmax, out=sb)
             out[j, m0:m1] = sb
     sat = n_sat / n_out
     clipped = n_clip / n_out
