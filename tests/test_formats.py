@@ -15,6 +15,7 @@ from granchute.recording import (
     READERS,
     WRITERS,
     Recording,
+    convert_recording,
     iter_chunks,
     read_header,
     read_recording,
@@ -358,6 +359,32 @@ def test_object_array_npz_is_never_unpickled(tmp_path):
             with pytest.raises(RecordingError, match="object array, which granchute never unpickles"):
                 call(p)
     assert not marker.exists()
+
+
+BAD_FILES = {
+    "non-numeric.csv": GOOD_CSV.replace("4,5\n", "4,five\n"),
+    "ragged.csv": GOOD_CSV.replace("4,5\n", "4,5,6\n"),
+    "nofs.csv": GOOD_CSV.replace("# fs_hz = 1000\n", ""),
+    "count.csv": GOOD_CSV.replace("0.1, 0.5", "0.1, 0.5, 0.9"),
+    "nan.csv": GOOD_CSV.replace("4,5\n", "4,nan\n"),
+    "time.csv": "# fs_hz = 1000\n# probe_x_m = 0.1\nt_s,p0\n" + "".join(f"{k / 900},{k}\n" for k in range(20)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_FILES))
+def test_a_bad_source_leaves_no_output(tmp_path, name):
+    src = _write(tmp_path / name, BAD_FILES[name])
+    out = tmp_path / "out"
+    with pytest.raises(RecordingError, match=name):
+        convert_recording(src, out / "converted.npz")
+    assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_convert_applies_overrides(tmp_path):
+    src = _write(tmp_path / "nofs.csv", BAD_FILES["nofs.csv"])
+    path = convert_recording(src, tmp_path / "ok.h5", fs_hz=1000.0, la_m=3.7e-3)
+    rec = read_recording(path)
+    assert rec.fs_hz == 1000.0 and rec.la_m == 3.7e-3 and rec.intensity.dtype == np.int16
 
 
 # ------------------------------------------------------------------ atomic writes

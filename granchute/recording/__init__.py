@@ -81,6 +81,7 @@ __all__ = [
     "RecordingHeader",
     "SampleChecker",
     "check_samples",
+    "convert_recording",
     "iter_chunks",
     "read_csv",
     "read_h5",
@@ -239,3 +240,25 @@ def iter_chunks(path: str | Path, *, chunk_samples: int = 1 << 20,
         raise RecordingError(f"{path}: read {start} samples per probe but the header says {header.n_samples}; "
                              f"the file is truncated")
     chk.finish()
+
+
+def convert_recording(source: str | Path, target: str | Path, *, write_options: Mapping[str, Any] | None = None,
+                      **overrides: Any) -> Path:
+    """Read ``source`` in its format and write it to ``target`` in the target's, with overrides applied.
+
+    The lab's way in (``run.tdms`` -> ``run.npz``, fixing ``fs_hz`` or ``probe_x_m`` on the way).
+    The source is read and checked whole before anything is written, and the write is atomic: a
+    bad source, or a failure while writing, leaves no file under ``target`` (and an existing
+    ``target`` untouched).
+
+    Parameters
+    ----------
+    source, target : str or Path
+        Files; their suffixes choose the formats.
+    write_options : mapping, optional
+        Options of the target's writer (see :func:`write_recording`).
+    **overrides
+        Metadata replacing the source's (as in :func:`read_recording`).
+    """
+    rec = read_recording(source, **overrides)
+    return write_recording(rec, target, **dict(write_options or {}))
