@@ -138,7 +138,8 @@ def planted_recording(*, f0_hz: float, harmonics: Sequence[tuple[float, float]] 
         h += amp[:, None] * np.cos(2.0 * math.pi * f * tau[None, :] - phase[:, None])
     noise_info: dict[str, Any] = {"noise_mm": float(noise_mm), "noise_band_hz": [float(b) for b in noise_band_hz]}
     if noise_mm > 0:
-        h += _propagated_noise(n, flow_fs_hz, x, noise_mm * 1e-3, noise_band_hz, sig_fn, v_fn, rng)
+        h += _propagated_noise(n, flow_fs_hz, x, rms_m=noise_mm * 1e-3, band=noise_band_hz, sig_fn=sig_fn, v_fn=v_fn,
+                               rng=rng)
     det = detector if detector is not None else Detector().for_layer(h0_m, la_m=la_m)
     truth: dict[str, Any] = {
         "generator": "data_synth.planted", "f0_hz": f0,
@@ -156,7 +157,7 @@ def planted_recording(*, f0_hz: float, harmonics: Sequence[tuple[float, float]] 
                   truth_json=json.dumps(truth), **metadata)
 
 
-def _propagated_noise(n: int, flow_fs_hz: float, x: NDArray[np.float64], rms_m: float, band: tuple[float, float],
+def _propagated_noise(n: int, flow_fs_hz: float, x: NDArray[np.float64], *, rms_m: float, band: tuple[float, float],
                       sig_fn: Callable[[NDArray[np.float64]], NDArray[np.float64]],
                       v_fn: Callable[[NDArray[np.float64]], NDArray[np.float64]],
                       rng: np.random.Generator) -> NDArray[np.float64]:
@@ -170,7 +171,7 @@ def _propagated_noise(n: int, flow_fs_hz: float, x: NDArray[np.float64], rms_m: 
         raise PhysicsDomainError(f"noise_band_hz={band!r} must satisfy 0 <= low < high < flow_fs_hz/2")
     fb = np.linspace(max(lo, 1e-3), hi, 64)
     delay = float(np.max(x, initial=0.0) / np.min(v_fn(fb))) if x.size else 0.0
-    pad = int(math.ceil((delay + 1.0) * flow_fs_hz))
+    pad = math.ceil((delay + 1.0) * flow_fs_hz)
     m = n + pad
     f = np.fft.rfftfreq(m, 1.0 / flow_fs_hz)
     inband = (f >= lo) & (f <= hi) & (f > 0)

@@ -496,3 +496,20 @@ def test_chunked_reading_has_bounded_memory(tmp_path, suffix, mode):
         assert grown_kib > size_kib, (grown_kib, size_kib)
     else:
         assert grown_kib < size_kib / 4, (grown_kib, size_kib)
+
+
+def test_tdms_channels_that_disagree_are_named(tmp_path):
+    from nptdms import ChannelObject, TdmsWriter
+
+    path = tmp_path / "odd.tdms"
+    with TdmsWriter(str(path)) as w:
+        w.write_segment([ChannelObject("g", "ai0", np.arange(10.0), properties={"wf_increment": 1e-3, "x_m": 0.1}),
+                         ChannelObject("g", "ai1", np.arange(9.0), properties={"wf_increment": 1e-3, "x_m": 0.2})])
+    with pytest.raises(RecordingError, match=r"odd.tdms: channel 'ai1' has 9 samples but channel 'ai0' has 10"):
+        read_recording(path)
+    path2 = tmp_path / "rates.tdms"
+    with TdmsWriter(str(path2)) as w:
+        w.write_segment([ChannelObject("g", "ai0", np.arange(10.0), properties={"wf_increment": 1e-3, "x_m": 0.1}),
+                         ChannelObject("g", "ai1", np.arange(10.0), properties={"wf_increment": 2e-3, "x_m": 0.2})])
+    with pytest.raises(RecordingError, match=r"rates.tdms: channel 'ai1' has wf_increment=0.002 .*resample"):
+        read_recording(path2)
