@@ -11,7 +11,8 @@ PKG = Path(__file__).resolve().parents[1] / "granchute"
 ANALYSIS = ("recording", "signal", "dispersion", "threshold", "fft")
 SIMULATOR = ("chute", "scene", "optics")
 
-# A uses B (DESIGN.md, "The chain"); private helpers (_fileio) and errors are allowed everywhere.
+# A uses B (DESIGN.md, "The chain"); private helpers (_fileio) and errors are allowed everywhere. The
+# analysis side may read a named material's L_a from the materials table (not the simulator).
 ALLOWED = {
     "materials": set(),
     "theory": {"materials"},
@@ -21,14 +22,14 @@ ALLOWED = {
     "scene": {"chute", "optics", "materials", "theory", "recording"},
     "signal": {"recording", "fft"},
     "fft": set(),
-    "dispersion": {"signal", "recording"},
+    "dispersion": {"signal", "recording", "materials"},
     "threshold": {"dispersion", "signal", "recording"},
     "campaign": {"scene", "dispersion", "threshold", "signal", "recording", "theory", "materials", "chute"},
     "plots": {"theory", "dispersion", "threshold", "signal", "recording", "campaign", "materials"},
     "planner": {"campaign", "threshold", "theory", "materials", "scene"},
     "report": {"plots", "campaign", "dispersion", "threshold", "signal", "recording", "theory", "materials"},
 }
-FREE = {"errors", "_fileio", "__init__", "__main__", "cli"}
+FREE = {"errors", "_fileio", "__init__", "__main__", "cli", "_cli_analyze"}
 
 
 def _module_files():
