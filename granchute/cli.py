@@ -136,6 +136,43 @@ COMMANDS.append(Command("theory", "linear stability theory: threshold, cutoff an
                         _add_theory, _run_theory))
 
 
+# ----------------------------------------------------------------------------- simulate
+def _run_simulate(args: argparse.Namespace) -> int:
+    from granchute import scene
+    from granchute.recording import write_recording
+
+    sc = scene.load_scene(args.scene)
+    overrides = {k: getattr(args, k) for k in ("theta_deg", "froude", "frequency_hz", "seed")
+                 if getattr(args, k) is not None}
+    if args.solver is not None:
+        overrides["solver"] = args.solver
+    if overrides:
+        sc = sc.with_overrides(**overrides)
+    p = scene.plan(sc)
+    print(f"granchute simulate: {p.path} flow path: {p.reason}", file=sys.stderr)  # the run log: which path, why
+    rec = scene.run_scene(p)
+    write_recording(rec, args.output)
+    if args.json:
+        print_json({"output": str(args.output), "flow_path": p.path, "reason": p.reason, "stages": list(p.stages),
+                    "n_probes": rec.n_probes, "n_samples": rec.n_samples, "fs_hz": rec.fs_hz})
+    return 0
+
+
+def _add_simulate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scene", help="SCENE.toml (see DESIGN.md: [flow], [forcing], [probes], [record], [detector])")
+    p.add_argument("-o", "--output", required=True, metavar="RECORDING.npz", help="recording to write (atomically)")
+    p.add_argument("--solver", choices=("auto", "linear", "nonlinear"), help="override [flow] solver")
+    p.add_argument("--theta-deg", type=float, help="override [flow] theta_deg")
+    p.add_argument("--froude", type=float, help="override [flow] froude")
+    p.add_argument("--frequency-hz", type=float, help="override [forcing] frequency_hz")
+    p.add_argument("--seed", type=int, help="override [record] seed")
+    p.add_argument("--json", action="store_true", help="print the plan summary as JSON on stdout")
+
+
+COMMANDS.append(Command("simulate", "run a scene (virtual chute + detector) and write its recording",
+                        _add_simulate, _run_simulate))
+
+
 # ----------------------------------------------------------------------------- campaign
 def _run_campaign(args: argparse.Namespace) -> int:
     from granchute.campaign import run_campaign
