@@ -225,14 +225,19 @@ def run_experiment(scene: dict[str, Any], speed_guess_m_s: float | None,
         row["speed_guess_m_s"] = speed_guess_m_s
         row["speed_guess_source"] = speed_guess_source
         row["warnings"] = " | ".join(table.warnings)
+        row["flow_path"] = truth.get("flow_path")
     return rows
 
 
 def _execute(spec: RunSpec, speed_guess: float | None, source: str | None,
              experiment: ExperimentFn) -> pd.DataFrame:
     """Run one spec and return its table, tagged with the run's identity (runs in a worker)."""
+    import time
+
+    t0 = time.perf_counter()
     rows = experiment(spec.scene, speed_guess, source)
     df = pd.DataFrame(rows)
+    df["compute_s"] = time.perf_counter() - t0
     df.insert(0, "run", spec.index)
     df.insert(1, "seed", spec.seed)
     df.insert(2, "theta_deg", spec.theta_deg)
