@@ -100,7 +100,9 @@ def test_killed_campaign_resumes_to_the_same_result(tmp_path):
     assert not (out / "thresholds.csv").exists()
     resumed = run_campaign(load_campaign(DOC), out, resume=True, experiment=planted_run, workers=1, progress=False)
     assert _angles(resumed) == _angles(ref)
-    pd.testing.assert_frame_equal(resumed.runs.reset_index(drop=True), ref.runs.reset_index(drop=True))
+    # every number but the compute time is the same
+    pd.testing.assert_frame_equal(resumed.runs.drop(columns="compute_s").reset_index(drop=True),
+                                  ref.runs.drop(columns="compute_s").reset_index(drop=True))
 
 
 def test_dask_local_cluster_gives_the_same_results(tmp_path, monkeypatch):
