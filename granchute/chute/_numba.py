@@ -252,3 +252,17 @@ def step(h, q, dt, gh1, gq1, rel1, gh2, gq2, rel2, gh3, gq3, rel3, periodic, rk3
         c = abs(alpha * u) + math.sqrt(max(a2 * u * u + gp * hi_, 0.0))
         smax = max(smax, c)
     return m_in, m_out, msp * dx, hmin, hmax, smax
+
+
+@nb.njit(**_JIT)
+def step_packed(h, q, G, fsc, isc, prm, sponge_idx, sponge_rate, W):
+    """:func:`step` with its arguments packed, so that a call costs a few dispatches, not forty.
+
+    G: (3, 2, 2) ghost (h, q) at the three stage times; fsc = [dt, dx, gp, tan_t, alpha, nu, h_dry, hb, qb];
+    isc = [rel1, rel2, rel3, periodic, rk3, limiter code, trapezoidal]; W: (13, n + 4) work rows.
+    """
+    n = h.size
+    return step(h, q, fsc[0], G[0, 0], G[0, 1], isc[0] != 0, G[1, 0], G[1, 1], isc[1] != 0, G[2, 0], G[2, 1],
+                isc[2] != 0, isc[3] != 0, isc[4] != 0, fsc[1], fsc[2], fsc[3], fsc[4], fsc[5], isc[5], fsc[6],
+                prm, isc[6] != 0, sponge_idx, sponge_rate, fsc[7], fsc[8], W[11], W[12], W[0, :n + 1],
+                W[1, :n + 1], W[2, :n + 1], W[3, :n], W[4, :n], W[5, :n], W[6, :n], W[7], W[8], W[9], W[10])

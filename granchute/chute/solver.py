@@ -686,11 +686,13 @@ def solve(problem: Problem, *, n_cells: int, length_m: float, t_end_s: float, pr
         prm = np.array([law.tan1, law.tan2, law.tan3, law.L_m, law.beta, law.gamma, law.kappa,
                         law.froude_join, 1.0 if law.static else 0.0])
         lim_code = {"mc": 0, "minmod": 1, "vanleer": 2, "none": 3, "koren": 4}[config.limiter]
-        work = ([np.empty(n + 1) for _ in range(3)] + [np.empty(n) for _ in range(4)]
-                + [np.zeros(n + 4) for _ in range(4)])
+        W = np.zeros((13, n + 4))
+        G = np.zeros((3, 2, 2))
+        fsc = np.array([0.0, dx, gp, tan_t, problem.alpha, nu, config.h_dry_m, hb, qb])
+        isc = np.array([0, 0, 0, int(periodic), int(rk3), lim_code, int(config.friction_scheme == "trapezoidal")],
+                       dtype=np.int64)
         h = np.ascontiguousarray(h)
         q = np.ascontiguousarray(q)
-        zeros2 = np.zeros(2)
         sp_idx = sponge_idx.astype(np.int64)
     u0v = kern.velocity(h, q)
     smax = float(np.max(np.abs(problem.alpha * u0v) + np.sqrt(kern.a2 * u0v * u0v + gp * h)))
@@ -723,19 +725,15 @@ def solve(problem: Problem, *, n_cells: int, length_m: float, t_end_s: float, pr
             raise NumericalError(f"dt={dt:.3g} s collapsed at t={t:g} s; the solution is singular there")
         cnt[lim] += 1
         if use_numba:
-            if periodic:
-                g1 = g2 = g3 = (zeros2, zeros2, False)
-            else:
+            if not periodic:
                 assert inflow is not None
-                g1 = inflow.ghost_values(t)
-                g2 = inflow.ghost_values(t + dt)
-                g3 = inflow.ghost_values(t + 0.5 * dt) if rk3 else g2
-            dm_in, dm_out, msp, hm, hmax, smax = K.step(
-                h, q, dt, np.asarray(g1[0], dtype=np.float64), np.asarray(g1[1], dtype=np.float64), bool(g1[2]),
-                np.asarray(g2[0], dtype=np.float64), np.asarray(g2[1], dtype=np.float64), bool(g2[2]),
-                np.asarray(g3[0], dtype=np.float64), np.asarray(g3[1], dtype=np.float64), bool(g3[2]),
-                periodic, rk3, dx, gp, tan_t, problem.alpha, nu, lim_code, config.h_dry_m, prm,
-                config.friction_scheme == "trapezoidal", sp_idx, sponge_rate, hb, qb, H, Q, *work)
+                for j, ts in enumerate((t, t + dt, t + 0.5 * dt) if rk3 else (t, t + dt)):
+                    gh_, gq_, rel_ = inflow.ghost_values(ts)
+                    G[j, 0] = gh_
+                    G[j, 1] = gq_
+                    isc[j] = int(rel_)
+            fsc[0] = dt
+            dm_in, dm_out, msp, hm, hmax, smax = K.step_packed(h, q, G, fsc, isc, prm, sp_idx, sponge_rate, W)
             if not periodic:
                 m_in += dm_in
                 m_out += dm_out
