@@ -279,9 +279,9 @@ class SolverConfig:
     h_dry_m : float
         Below this thickness a cell is treated as empty (u = 0).
     backend : {"auto", "numpy", "numba"}
-        ``"numba"``: the fused compiled step of :mod:`granchute.chute._numba` (about 20x faster; needs
-        ``pip install 'granchute[fast]'``); ``"numpy"``: the vectorised reference path; ``"auto"``: numba
-        when installed, numpy otherwise. Both give the same results to round-off.
+        ``"numba"``: the fused compiled step of :mod:`granchute.chute._numba` (about 8x faster at 2000
+        cells; needs ``pip install 'granchute[fast]'``); ``"numpy"``: the vectorised reference path;
+        ``"auto"``: numba when installed, numpy otherwise. Both give the same results to round-off.
     """
 
     cfl: float = 0.45
