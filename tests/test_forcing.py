@@ -10,7 +10,7 @@ from granchute.chute import forcing as fz
 from granchute.errors import PhysicsDomainError
 
 
-@pytest.mark.parametrize("name", ["air-jet", "sine"])
+@pytest.mark.parametrize("name", sorted(k for k in fz.WAVEFORMS if k != "user"))
 @pytest.mark.parametrize("f_hz", [1.0, 3.0, 12.0])
 def test_registered_waveforms_have_the_requested_fundamental(name, f_hz):
     """amplitude_mm is the amplitude of the fundamental of dh at x = 0 (DESIGN.md)."""

@@ -8,7 +8,17 @@ import pytest
 from granchute.chute import forcing as fz
 from granchute.chute.friction import FrictionLaw
 from granchute.chute.linear import propagate
-from granchute.chute.solver import SOLVERS, DischargeInflow, ModeInflow, Problem, SolverConfig, numba_available, solve
+from granchute.chute.solver import (
+    INTEGRATORS,
+    LIMITERS,
+    SOLVERS,
+    DischargeInflow,
+    ModeInflow,
+    Problem,
+    SolverConfig,
+    numba_available,
+    solve,
+)
 from granchute.errors import NumericalError, PhysicsDomainError
 from granchute.materials import GLASS_BEADS, SAND
 from granchute.theory import dispersion, flow_state, temporal_branch
@@ -71,9 +81,13 @@ def test_numba_and_numpy_backends_agree():
 
 
 # ----------------------------------------------------------------------------- order
-@pytest.mark.parametrize("config", [SolverConfig(), SolverConfig(limiter="mc", integrator="ssp-rk2")])
-def test_observed_order_on_a_smooth_problem_is_at_least_1_8(config):
+@pytest.mark.parametrize("limiter", LIMITERS)
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_observed_order_on_a_smooth_problem_is_at_least_1_8(limiter, integrator):
     """Beads, 29 deg, F = 1.02, viscous: a 5% sine in a 1 m box, 1 s; 4 grids, L1 differences of cell means."""
+    if limiter == "minmod":
+        pytest.skip("minmod clips every extremum to first order; it is offered for robustness, not order")
+    config = SolverConfig(limiter=limiter, integrator=integrator)
     st = flow_state(GLASS_BEADS, 29.0, froude=1.02, model="viscous")
     res = {}
     for n in (100, 200, 400, 800):

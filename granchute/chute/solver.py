@@ -55,6 +55,7 @@ from granchute.materials import GRAVITY_M_S2, Material
 from granchute.theory import FlowState, gravity_wave_speeds
 
 __all__ = [
+    "INTEGRATORS",
     "LIMITERS",
     "SOLVERS",
     "DischargeInflow",
