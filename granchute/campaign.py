@@ -442,8 +442,10 @@ def thresholds_from_flows(flows: pd.DataFrame) -> list[Threshold]:
     """Extrapolate each angle's neutral curves to f_c -> 0 (paper figures 12 and 14)."""
     out = []
     for theta, grp in flows.groupby("theta_deg", sort=True):
+        n_runs = int(grp["n_frequencies"].sum()) if "n_frequencies" in grp else None
         out.append(extrapolate_threshold(float(str(theta)), grp["froude"].to_numpy(float), grp["h_m"].to_numpy(float),
-                                         grp["cutoff_frequency_hz"].tolist(), grp["cutoff_frequency_err_hz"].tolist()))
+                                         grp["cutoff_frequency_hz"].tolist(), grp["cutoff_frequency_err_hz"].tolist(),
+                                         n_runs=n_runs))
     return out
 
 

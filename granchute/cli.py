@@ -192,7 +192,7 @@ def _run_campaign(args: argparse.Namespace) -> int:
 
         print(f"  theta = {a['theta_deg']:g} deg: F_c = {fmt(a['critical_froude'], a['critical_froude_err'])}, "
               f"h_c = {fmt(a['critical_thickness_m'], a['critical_thickness_err_m'], 1e3, ' mm')} "
-              f"({a['n_with_cutoff']} of {a['n_runs']} flows with a cutoff)")
+              f"({a['n_with_cutoff']} of {a['n_flows']} flows with a cutoff, {a['n_runs']} runs)")
         for w in a["warnings"]:
             print(f"    warning: {w}")
     return 0

@@ -13,10 +13,11 @@ material, an angle and a target 1-sigma precision on F_c, the planner proposes
   (A exp(sigma_max x) < 0.05 h0);
 - the record duration of each run, from **pilot virtual campaigns**: the full chain (virtual chute,
   detector, analysis, extrapolation) is run at two short durations (8 and 16 cycles of the lowest
-  frequency by default); their reported F_c errors calibrate err = A T^-1/2 (the statistical
-  scaling that longer records buy), and the duration reaching the target, times a safety factor,
-  is chosen. The exponent the two pilots show is reported as a check: a much flatter one means a
-  systematic floor that longer runs will not beat, and the plan says so;
+  frequency by default); their reported F_c errors are split as the campaign reports them, a
+  statistical part that calibrates A T^-1/2 (the scaling longer records buy) and a systematic
+  floor S (the truncation of the even fit) that no duration removes; the duration reaching
+  err^2 = A^2/T + S^2 at the target, times a safety factor, is chosen, or the plan says the target
+  is below the floor. The exponent of the two pilots' statistical errors is reported as a check;
 - the material each run consumes: flow rate per unit width h u x plane width (default 35 cm) x
   (duration + settling time), in litres of flowing material.
 
@@ -79,9 +80,10 @@ class Plan:
     predicted_froude_err : float
         Precision predicted for the plan from the pilots.
     pilots : list of dict
-        The pilot campaigns: duration_s, critical_froude, critical_froude_err, compute_s.
+        The pilot campaigns: duration_s, critical_froude and its total, statistical and systematic
+        errors, compute_s.
     exponent : float
-        Fitted p of err = A T^-p.
+        Exponent p of the pilots' statistical errors, err ~ T^-p (0.5 expected).
     notes : list of str
         How sure the planner is and why.
     """
@@ -251,28 +253,39 @@ def plan_experiment(material: Material | str, theta_deg: float, *, target_froude
             ang = res.to_dict()["angles"][0]
             pilots.append({"duration_s": T, "critical_froude": ang["critical_froude"],
                            "critical_froude_err": ang["critical_froude_err"],
+                           "critical_froude_stat_err": ang["critical_froude_stat_err"],
+                           "critical_froude_sys_err": ang["critical_froude_sys_err"],
                            "compute_s": time.perf_counter() - t0})
-    errs = np.array([p["critical_froude_err"] or math.nan for p in pilots], dtype=float)
+    errs = np.array([p["critical_froude_stat_err"] or math.nan for p in pilots], dtype=float)
+    floor = float(pilots[-1]["critical_froude_sys_err"] or 0.0)  # the longer pilot sees it best
     Ts = np.array(pilot_durations_s, dtype=float)
     notes = []
     if not np.all(np.isfinite(errs)) or np.any(errs <= 0):
         raise PhysicsDomainError(f"the pilot campaigns did not determine F_c (errors {errs.tolist()}); "
                                  f"check the angle and the material")
     p = float(-np.log(errs[1] / errs[0]) / np.log(Ts[1] / Ts[0]))
-    A = float(np.exp(np.mean(np.log(errs * np.sqrt(Ts)))))  # err = A T^-1/2 through both pilots
+    A = float(np.exp(np.mean(np.log(errs * np.sqrt(Ts)))))  # statistical err = A T^-1/2 through both pilots
     if p < 0.25:
-        notes.append(f"the pilots' errors fall only as T^-{p:.2f} (statistics give T^-0.5): a systematic floor "
-                     f"or scatter in the error estimates; the promise below may be optimistic")
-    T_need = (A / target_froude_err) ** 2 * safety
+        notes.append(f"the pilots' statistical errors fall only as T^-{p:.2f} (statistics give T^-0.5): "
+                     f"scatter in the error estimates; the promise below may be optimistic")
+    room = target_froude_err**2 - floor**2
+    if room <= 0:
+        notes.append(f"the target {target_froude_err:g} is below the systematic floor {floor:.4f} of the even "
+                     f"fit (its truncation error at these flows): no duration reaches it; add flows nearer "
+                     f"F_c, or accept the floor")
+        T_need = max_duration_s
+    else:
+        T_need = A**2 / room * safety
     T_plan = float(min(max(T_need, Ts[0]), max_duration_s))
     if T_need > max_duration_s:
         notes.append(f"the target needs about {T_need:.0f} s per run, more than max_duration_s={max_duration_s:g}: "
                      f"the plan is capped and will not reach it")
     T_plan = math.ceil(T_plan)
-    predicted = A / math.sqrt(T_plan)
-    notes.append(f"pilots of {Ts[0]:g} s and {Ts[1]:g} s gave F_c errors {errs[0]:.4f} and {errs[1]:.4f} "
-                 f"(they scale as T^-{p:.2f}); with err = {A:.4f} (T/s)^-1/2 the plan's {T_plan:g} s runs are "
-                 f"predicted to give {predicted:.4f} (safety factor {safety:g} on the duration)")
+    predicted = math.hypot(A / math.sqrt(T_plan), floor)
+    notes.append(f"pilots of {Ts[0]:g} s and {Ts[1]:g} s gave statistical F_c errors {errs[0]:.4f} and "
+                 f"{errs[1]:.4f} (they scale as T^-{p:.2f}) and a systematic floor {floor:.4f}; with "
+                 f"err^2 = ({A:.4f})^2 s / T + ({floor:.4f})^2 the plan's {T_plan:g} s runs are predicted to give "
+                 f"{predicted:.4f} (safety factor {safety:g} on the duration)")
     litres = [h * u * plane_width_m * (T_plan + settling_s) * 1e3 for h, u in zip(draft.h_m, draft.velocity_m_s,
                                                                                      strict=True)]
     n_freq = len(draft.frequency_hz)

@@ -45,9 +45,11 @@ __all__ = [
     "thresholds_frame",
 ]
 
-NeutralForm = Literal["quadratic", "even"]
-NEUTRAL_FORMS: tuple[NeutralForm, ...] = ("even", "quadratic")
-"""``"even"``: y = a + c f_c^2 (figures 12 dashed and 14); ``"quadratic"``: y = a + b f_c + c f_c^2 (figure 12)."""
+NeutralForm = Literal["quadratic", "even", "even-quartic"]
+NEUTRAL_FORMS: tuple[NeutralForm, ...] = ("even", "quadratic", "even-quartic")
+"""``"even"``: y = a + c f_c^2 (figures 12 dashed and 14); ``"quadratic"``: y = a + b f_c + c f_c^2 (figure 12);
+``"even-quartic"``: y = a + c f_c^2 + e f_c^4, the next term of the even series, used to estimate the
+truncation error of the even fit."""
 
 CutoffMethod = Literal["local-quadratic", "linear"]
 
@@ -240,11 +242,17 @@ def _design(f: NDArray[np.float64], form: NeutralForm) -> NDArray[np.float64]:
         return np.vstack([np.ones_like(f), f * f]).T
     if form == "quadratic":
         return np.vstack([np.ones_like(f), f, f * f]).T
+    if form == "even-quartic":
+        return np.vstack([np.ones_like(f), f * f, f**4]).T
     raise ThresholdError(f"form={form!r} is not one of {NEUTRAL_FORMS}")
 
 
 def _design_slope(f: NDArray[np.float64], coef: NDArray[np.float64], form: NeutralForm) -> NDArray[np.float64]:
-    return 2 * coef[1] * f if form == "even" else coef[1] + 2 * coef[2] * f
+    if form == "even":
+        return 2 * coef[1] * f
+    if form == "quadratic":
+        return coef[1] + 2 * coef[2] * f
+    return 2 * coef[1] * f + 4 * coef[2] * f**3
 
 
 def fit_neutral_curve(cutoff_hz: ArrayLike, y: ArrayLike, *, cutoff_err_hz: ArrayLike | None = None,
@@ -307,16 +315,26 @@ class Threshold:
     theta_deg : float
         Inclination [deg].
     critical_froude, critical_froude_err : float or None
-        F_c from F = a + b f_c^2 (figure 14) and its 1-sigma error.
+        F_c from F = a + b f_c^2 (figure 14) and its 1-sigma error: the statistical error of the fit
+        and the truncation error of the even series, in quadrature.
+    critical_froude_stat_err, critical_froude_sys_err : float or None
+        The two parts. The truncation (systematic) error is the change of the intercept when the
+        next even term e f_c^4 is added to the fit, when that change stands out of its own noise by
+        more than 2 sigma (for nested fits var(a_4 - a_2) = var(a_4) - var(a_2)), and 0 when the data
+        cannot see it; it is None with fewer than four flows.
     critical_thickness_m, critical_thickness_err_m : float or None
-        h_c [m] from h = a + c f_c^2 (figure 12, dashed) and its 1-sigma error.
+        h_c [m] from h = a + c f_c^2 (figure 12, dashed) and its 1-sigma error (same two parts).
+    critical_thickness_stat_err_m, critical_thickness_sys_err_m : float or None
+        The two parts [m].
     n_runs : int
-        Runs at this angle; ``n_with_cutoff`` of them had a measured cutoff.
+        Runs (virtual or real experiments) at this angle.
+    n_flows : int
+        Flows (thicknesses) at this angle; ``n_with_cutoff`` of them had a measured cutoff.
     n_with_cutoff : int
-        Runs that entered the fits.
+        Flows that entered the fits.
     fits : dict
-        Every fit, keyed ``"froude_even"``, ``"froude_quadratic"``, ``"thickness_even"``,
-        ``"thickness_quadratic"`` (those the data allow).
+        Every fit, keyed ``"froude_even"``, ``"froude_quadratic"``, ``"froude_even-quartic"``, and the
+        same for ``"thickness_..."`` (those the data allow).
     warnings : list of str
         Why a quantity is missing or weak.
     """
@@ -327,22 +345,28 @@ class Threshold:
     critical_thickness_m: float | None
     critical_thickness_err_m: float | None
     n_runs: int
+    n_flows: int
     n_with_cutoff: int
+    critical_froude_stat_err: float | None = None
+    critical_froude_sys_err: float | None = None
+    critical_thickness_stat_err_m: float | None = None
+    critical_thickness_sys_err_m: float | None = None
     fits: dict[str, NeutralFit] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """The ``angles`` entry of ``granchute campaign --json``, plus every fit."""
-        return {"theta_deg": self.theta_deg, "critical_froude": self.critical_froude,
-                "critical_froude_err": self.critical_froude_err, "critical_thickness_m": self.critical_thickness_m,
-                "critical_thickness_err_m": self.critical_thickness_err_m, "n_runs": self.n_runs,
-                "n_with_cutoff": self.n_with_cutoff, "fits": {k: v.to_dict() for k, v in self.fits.items()},
+        keys = ("theta_deg", "critical_froude", "critical_froude_err", "critical_froude_stat_err",
+                "critical_froude_sys_err", "critical_thickness_m", "critical_thickness_err_m",
+                "critical_thickness_stat_err_m", "critical_thickness_sys_err_m", "n_runs", "n_flows", "n_with_cutoff")
+        return {**{k: getattr(self, k) for k in keys}, "fits": {k: v.to_dict() for k, v in self.fits.items()},
                 "warnings": list(self.warnings)}
 
 
 def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike, h_m: Sequence[float] | ArrayLike,
                           cutoff_hz: Sequence[float | None] | ArrayLike,
-                          cutoff_err_hz: Sequence[float | None] | ArrayLike | None = None) -> Threshold:
+                          cutoff_err_hz: Sequence[float | None] | ArrayLike | None = None, *,
+                          n_runs: int | None = None) -> Threshold:
     """Extrapolate the neutral curves of one angle to f_c -> 0: F_c and h_c with uncertainties.
 
     Parameters
@@ -350,11 +374,20 @@ def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike,
     theta_deg : float
         Inclination [deg].
     froude, h_m : array_like, shape (n,)
-        Froude number and thickness [m] of each flow (run).
+        Froude number and thickness [m] of each flow.
     cutoff_hz : array_like, shape (n,)
         Measured cutoff of each flow [Hz]; None/NaN for flows without one (stable ones are dropped).
     cutoff_err_hz : array_like, shape (n,), optional
         1-sigma errors of the cutoffs [Hz].
+    n_runs : int, keyword-only
+        Number of runs (experiments) behind these flows, for the record (default: one per flow).
+
+    Notes
+    -----
+    The reported error of each threshold is the fit's statistical error and the truncation error
+    of the even series in quadrature (see :class:`Threshold`): at the campaign's Froude numbers the
+    even fit's own bias is about 0.001 on F_c (tests/test_threshold.py), larger than the statistics
+    of 10 s records, so an error bar without it would not cover the truth.
     """
     F = np.asarray(froude, dtype=np.float64)
     h = np.asarray(h_m, dtype=np.float64)
@@ -366,7 +399,7 @@ def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike,
         ok &= np.isfinite(ef)
     warnings = []
     if np.count_nonzero(~ok):
-        warnings.append(f"{np.count_nonzero(~ok)} of {F.size} runs have no measured cutoff (stable, or cutoff "
+        warnings.append(f"{np.count_nonzero(~ok)} of {F.size} flows have no measured cutoff (stable, or cutoff "
                         f"outside the frequency range) and are left out of the fits")
     fits: dict[str, NeutralFit] = {}
     for name, yv in (("froude", F), ("thickness", h)):
@@ -375,19 +408,36 @@ def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike,
                 fits[f"{name}_{form}"] = fit_neutral_curve(fc[ok], yv[ok], form=form,
                                                            cutoff_err_hz=None if ef is None else ef[ok])
             except ThresholdError as exc:
-                warnings.append(f"{name} {form} fit: {exc}")
+                if form != "even-quartic":
+                    warnings.append(f"{name} {form} fit: {exc}")
 
-    def pick(key: str) -> tuple[float | None, float | None]:
-        fit = fits.get(key)
+    def pick(name: str) -> tuple[float | None, float | None, float | None, float | None]:
+        fit = fits.get(f"{name}_even")
         if fit is None:
-            return None, None
-        return fit.intercept, (fit.intercept_err if math.isfinite(fit.intercept_err) else None)
+            return None, None, None, None
+        stat = fit.intercept_err if math.isfinite(fit.intercept_err) else None
+        nxt = fits.get(f"{name}_even-quartic")
+        sys = None
+        if nxt is not None:
+            # nested fits: var(a4 - a2) = var(a4) - var(a2). The change counts as truncation error only
+            # when it stands out of its own noise (beyond 2 sigma); otherwise the data cannot see it.
+            change = abs(nxt.intercept - fit.intercept)
+            noise = math.sqrt(max(nxt.intercept_err**2 - fit.intercept_err**2, 0.0))
+            sys = change if change > 2.0 * noise else 0.0
+        if sys is None:
+            warnings.append(f"{name}: fewer than 4 flows with a cutoff, so the even fit's truncation error is "
+                            f"not estimated and its error bar is statistical only")
+        total = None if stat is None else math.hypot(stat, sys or 0.0)
+        return fit.intercept, total, stat, sys
 
-    Fc, Fc_err = pick("froude_even")
-    hc, hc_err = pick("thickness_even")
+    Fc, Fc_err, Fc_stat, Fc_sys = pick("froude")
+    hc, hc_err, hc_stat, hc_sys = pick("thickness")
     return Threshold(theta_deg=float(theta_deg), critical_froude=Fc, critical_froude_err=Fc_err,
-                     critical_thickness_m=hc, critical_thickness_err_m=hc_err, n_runs=int(F.size),
-                     n_with_cutoff=int(np.count_nonzero(ok)), fits=fits, warnings=warnings)
+                     critical_thickness_m=hc, critical_thickness_err_m=hc_err,
+                     n_runs=int(F.size if n_runs is None else n_runs), n_flows=int(F.size),
+                     n_with_cutoff=int(np.count_nonzero(ok)), critical_froude_stat_err=Fc_stat,
+                     critical_froude_sys_err=Fc_sys, critical_thickness_stat_err_m=hc_stat,
+                     critical_thickness_sys_err_m=hc_sys, fits=fits, warnings=warnings)
 
 
 def thresholds_frame(thresholds: Sequence[Threshold]) -> pd.DataFrame:

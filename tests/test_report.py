@@ -45,6 +45,6 @@ def test_report_cli_and_bad_folder(campaign_dir, tmp_path):
     assert p.returncode == 0, p.stderr
     assert len(list((tmp_path / "f").glob("*.png"))) >= 8
     (tmp_path / "empty").mkdir()
-    p = subprocess.run([sys.executable, "-m", "granchute", "report", str(tmp_path / "empty"), "-o", str(tmp_path / "g")],
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run([sys.executable, "-m", "granchute", "report", str(tmp_path / "empty"), "-o",
+                        str(tmp_path / "g")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 1 and "no campaign.json" in p.stderr and "Traceback" not in p.stderr

@@ -66,8 +66,12 @@ def test_even_fit_of_exact_neutral_curve_recovers_threshold(theta, alpha, tol):
     hc_true = T.critical_thickness_m(GLASS_BEADS, theta, alpha=alpha)
     assert thr.critical_froude == pytest.approx(Fc_true, abs=tol)
     assert thr.critical_thickness_m == pytest.approx(hc_true, rel=2 * tol)
-    assert set(thr.fits) == {"froude_even", "froude_quadratic", "thickness_even", "thickness_quadratic"}
-    assert thr.n_runs == thr.n_with_cutoff == 5
+    assert set(thr.fits) == {f"{y}_{form}" for y in ("froude", "thickness")
+                             for form in ("even", "quadratic", "even-quartic")}
+    assert thr.n_flows == thr.n_with_cutoff == 5
+    # exact data: the error bar (the misfit scatter and the truncation estimate) covers the truth
+    assert abs(thr.critical_froude - Fc_true) <= 2 * thr.critical_froude_err
+    assert abs(thr.critical_thickness_m - hc_true) <= 2 * thr.critical_thickness_err_m
 
 
 def test_neutral_fit_errors_are_calibrated_with_errors_in_f_c():
