@@ -247,9 +247,10 @@ def test_beads_hysteresis_between_h_stop_and_h_start():
 
 
 # ----------------------------------------------------------------------------- stiff and extreme
-@pytest.mark.parametrize(("theta", "F"), [(29.0, 0.16), (21.0, 1.0), (32.7, 1.0), (29.0, 0.3), (29.0, 3.0)])
+@pytest.mark.parametrize(("theta", "F"), [(29.0, 0.147), (29.0, 0.16), (21.0, 1.0), (32.7, 1.0), (29.0, 0.3),
+                                          (29.0, 3.0)])
 def test_extreme_steady_states_stay_steady(theta, F):
-    """h -> h_stop (F = 0.16 is h = 1.1 h_stop), theta near delta1 and delta2, F from 0.3 to 3."""
+    """h -> h_stop (F = 0.147, 0.16 are h = 1.01, 1.1 h_stop), theta near delta1 and delta2, F from 0.3 to 3."""
     st = flow_state(GLASS_BEADS, theta, froude=F, model="viscous")
     L = 200 * st.h_m
     pb = Problem.from_state(GLASS_BEADS, st, boundary="open", sponge_length_m=0.2 * L)
@@ -301,6 +302,13 @@ def test_viscous_limit_governs_fine_grids_and_a_step_budget_names_it():
 def test_angles_outside_the_flowing_range_are_refused_with_the_limit_named(theta):
     with pytest.raises(PhysicsDomainError, match="delta1|delta2"):
         flow_state(GLASS_BEADS, theta, froude=1.0, model="viscous")
+
+
+def test_layers_below_the_thinnest_flowing_one_are_refused_as_a_base_state():
+    with pytest.raises(PhysicsDomainError, match="thinnest flowing layer"):
+        flow_state(GLASS_BEADS, 29.0, h_m=0.99 * float(GLASS_BEADS.hstop_m(29.0)), model="viscous")
+    with pytest.raises(PhysicsDomainError, match="thinnest flowing layer"):
+        flow_state(SAND, 35.0, h_m=1.0 * float(SAND.min_flowing_thickness_m(35.0)), model="viscous")
 
 
 # ----------------------------------------------------------------------------- probes only, registry, input
