@@ -436,6 +436,13 @@ class Plan:
     growth_bound_m: float
     sigma_max_per_m: float
 
+    def to_dict(self) -> dict[str, Any]:
+        """The plan as plain data: path, reason, stages, time grid, and the grid if any."""
+        return {"flow_path": self.path, "reason": self.reason, "stages": list(self.stages),
+                "flow_fs_hz": self.flow_fs_hz, "t0_s": self.t0_s, "n_flow_samples": self.n_flow_samples,
+                "growth_bound_m": self.growth_bound_m, "sigma_max_per_m": self.sigma_max_per_m,
+                "grid": None if self.grid is None else {f.name: getattr(self.grid, f.name) for f in fields(self.grid)}}
+
 
 def _flow_state(scene: Scene) -> Any:
     from granchute import theory
@@ -487,7 +494,6 @@ def plan(scene: Scene) -> Plan:
     if scene.noise_m > 0:
         freqs_carried += list(np.linspace(max(scene.noise_band_hz[0], 1e-3), scene.noise_band_hz[1], 64))
     f_top = max(freqs_carried)
-    flow_fs = _choose_flow_fs(scene, f_top)
     # sigma_max over what is carried
     sig = transfer(state, np.asarray(freqs_carried))
     sigma_max = float(max(0.0, float(np.max(-sig.k_per_m.imag[sig.kept])) if np.any(sig.kept) else 0.0))
@@ -504,6 +510,11 @@ def plan(scene: Scene) -> Plan:
         path = scene.solver
         reason = (f"solver={scene.solver} chosen in the scene (A exp(sigma_max x_max) = {bound * 1e3:.4g} mm "
                   f"against {LINEAR_THRESHOLD:g} h0 = {limit * 1e3:.4g} mm)")
+    # the flow series' rate: 5x the highest carried frequency; the nonlinear path also carries the steep
+    # fronts it makes (content up to ~100 Hz), so it records at >= 1 kHz
+    # (and so does any scene with noise, whose samples both paths then share exactly)
+    fast = path == "nonlinear" or scene.noise_m > 0
+    flow_fs = _choose_flow_fs(scene, max(f_top, 200.0) if fast else f_top)
     # spin-up: the solver starts from the uniform state; both paths refer to the same absolute time
     if periodic is not None:
         v = transfer(state, periodic.frequencies_hz[:1])
@@ -512,7 +523,7 @@ def plan(scene: Scene) -> Plan:
         v_phi = state.kinematic_wave_speed_m_s
     v_min = 0.8 * min(v_phi, state.kinematic_wave_speed_m_s)
     ramp_s = 0.5
-    t0 = ramp_s + 1.25 * x_max / v_min + 0.5
+    t0 = math.ceil((ramp_s + 1.25 * x_max / v_min + 0.5) * flow_fs) / flow_fs  # on the flow grid
     n_samples = max(2, round(scene.duration_s * flow_fs))
     noise = None
     if scene.noise_m > 0:

@@ -118,7 +118,7 @@ def test_seeded_noise_scene_is_reproducible_and_linear_and_nonlinear_paths_agree
     nl = scene_mod.run_flow(scene_mod.plan(sc.with_overrides(solver="nonlinear")))
     assert nl.path == "nonlinear" and nl.solution.final_h_m is None
     amp = np.abs(a.h_m - a.h_m.mean(axis=1, keepdims=True)).max()
-    assert np.abs(nl.h_m - a.h_m).max() < 0.1 * amp  # same forcing, same times; broadband noise at dx = 0.5 mm
+    assert np.abs(nl.h_m - a.h_m).max() < 0.02 * amp  # same noise samples, same times: the paths agree
 
 
 @pytest.mark.parametrize(("doc", "match"), [

@@ -373,6 +373,13 @@ class Solution:
         """Throughput [cell-updates/s]."""
         return self.cell_updates / max(self.wall_time_s, 1e-12)
 
+    def to_dict(self) -> dict[str, object]:
+        """Run statistics (no traces): grid, steps, dt limits, mass budget, throughput."""
+        return {"n_cells": self.n_cells, "dx_m": self.dx_m, "n_steps": self.n_steps, "dt_min_s": self.dt_min_s,
+                "dt_max_s": self.dt_max_s, "steps_limited_by": dict(self.steps_limited_by),
+                "mass_balance_error": self.mass_balance_error, "min_h_m": self.min_h_m,
+                "wall_time_s": self.wall_time_s, "cell_updates_per_s": self.cell_updates_per_s}
+
 
 # =============================================================================== kernels
 def _koren(a: FloatArray, b: FloatArray) -> FloatArray:
