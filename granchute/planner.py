@@ -13,11 +13,11 @@ material, an angle and a target 1-sigma precision on F_c, the planner proposes
   (A exp(sigma_max x) < 0.05 h0);
 - the record duration of each run, from **pilot virtual campaigns**: the full chain (virtual chute,
   detector, analysis, extrapolation) is run at two short durations (8 and 16 cycles of the lowest
-  frequency by default); their reported F_c errors are split as the campaign reports them, a
-  statistical part that calibrates A T^-1/2 (the scaling longer records buy) and a systematic
-  floor S (the truncation of the even fit) that no duration removes; the duration reaching
-  err^2 = A^2/T + S^2 at the target, times a safety factor, is chosen, or the plan says the target
-  is below the floor. The exponent of the two pilots' statistical errors is reported as a check;
+  frequency by default); their reported F_c errors are fitted by err^2 = A^2/T + S^2, a
+  statistical part that longer records shrink and a floor S (the even fit's truncation) that no
+  duration removes; the duration reaching the target, times a safety factor, is chosen, or the
+  plan says the target is below the floor. The exponent of the two pilots' statistical errors is
+  reported as a check;
 - the material each run consumes: flow rate per unit width h u x plane width (default 35 cm) x
   (duration + settling time), in litres of flowing material.
 
@@ -256,18 +256,24 @@ def plan_experiment(material: Material | str, theta_deg: float, *, target_froude
                            "critical_froude_stat_err": ang["critical_froude_stat_err"],
                            "critical_froude_sys_err": ang["critical_froude_sys_err"],
                            "compute_s": time.perf_counter() - t0})
-    errs = np.array([p["critical_froude_stat_err"] or math.nan for p in pilots], dtype=float)
-    floor = float(pilots[-1]["critical_froude_sys_err"] or 0.0)  # the longer pilot sees it best
+    stat = np.array([p["critical_froude_stat_err"] or math.nan for p in pilots], dtype=float)
+    total = np.array([p["critical_froude_err"] or math.nan for p in pilots], dtype=float)
     Ts = np.array(pilot_durations_s, dtype=float)
     notes = []
-    if not np.all(np.isfinite(errs)) or np.any(errs <= 0):
-        raise PhysicsDomainError(f"the pilot campaigns did not determine F_c (errors {errs.tolist()}); "
+    if not (np.all(np.isfinite(total)) and np.all(np.isfinite(stat))) or np.any(stat <= 0):
+        raise PhysicsDomainError(f"the pilot campaigns did not determine F_c (errors {total.tolist()}); "
                                  f"check the angle and the material")
-    p = float(-np.log(errs[1] / errs[0]) / np.log(Ts[1] / Ts[0]))
-    A = float(np.exp(np.mean(np.log(errs * np.sqrt(Ts)))))  # statistical err = A T^-1/2 through both pilots
+    p = float(-np.log(stat[1] / stat[0]) / np.log(Ts[1] / Ts[0]))
     if p < 0.25:
         notes.append(f"the pilots' statistical errors fall only as T^-{p:.2f} (statistics give T^-0.5): "
                      f"scatter in the error estimates; the promise below may be optimistic")
+    # err^2 = A^2 / T + S^2 through both pilots (A^2 from their difference, S^2 >= 0 the floor)
+    A2 = (total[0] ** 2 - total[1] ** 2) / (1.0 / Ts[0] - 1.0 / Ts[1])
+    if A2 <= 0:  # no statistical decrease seen: take the statistics of the longer pilot as they are
+        A2 = stat[1] ** 2 * Ts[1]
+    floor = math.sqrt(max(total[1] ** 2 - A2 / Ts[1], 0.0))
+    A = math.sqrt(A2)
+    errs = total
     room = target_froude_err**2 - floor**2
     if room <= 0:
         notes.append(f"the target {target_froude_err:g} is below the systematic floor {floor:.4f} of the even "
@@ -282,8 +288,8 @@ def plan_experiment(material: Material | str, theta_deg: float, *, target_froude
                      f"the plan is capped and will not reach it")
     T_plan = math.ceil(T_plan)
     predicted = math.hypot(A / math.sqrt(T_plan), floor)
-    notes.append(f"pilots of {Ts[0]:g} s and {Ts[1]:g} s gave statistical F_c errors {errs[0]:.4f} and "
-                 f"{errs[1]:.4f} (they scale as T^-{p:.2f}) and a systematic floor {floor:.4f}; with "
+    notes.append(f"pilots of {Ts[0]:g} s and {Ts[1]:g} s gave F_c errors {errs[0]:.4f} and {errs[1]:.4f} "
+                 f"(statistical parts scaling as T^-{p:.2f}), a floor {floor:.4f}; with "
                  f"err^2 = ({A:.4f})^2 s / T + ({floor:.4f})^2 the plan's {T_plan:g} s runs are predicted to give "
                  f"{predicted:.4f} (safety factor {safety:g} on the duration)")
     litres = [h * u * plane_width_m * (T_plan + settling_s) * 1e3 for h, u in zip(draft.h_m, draft.velocity_m_s,

@@ -319,9 +319,9 @@ class Threshold:
         and the truncation error of the even series, in quadrature.
     critical_froude_stat_err, critical_froude_sys_err : float or None
         The two parts. The truncation (systematic) error is the change of the intercept when the
-        next even term e f_c^4 is added to the fit, when that change stands out of its own noise by
-        more than 2 sigma (for nested fits var(a_4 - a_2) = var(a_4) - var(a_2)), and 0 when the data
-        cannot see it; it is None with fewer than four flows.
+        next even term e f_c^4 is added to the fit. It also carries the extra noise of that fit (for
+        nested fits var(a_4 - a_2) = var(a_4) - var(a_2)), so the total is conservative: its square
+        is on average var(a_4) plus the truncation bias squared. None with fewer than four flows.
     critical_thickness_m, critical_thickness_err_m : float or None
         h_c [m] from h = a + c f_c^2 (figure 12, dashed) and its 1-sigma error (same two parts).
     critical_thickness_stat_err_m, critical_thickness_sys_err_m : float or None
@@ -419,11 +419,10 @@ def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike,
         nxt = fits.get(f"{name}_even-quartic")
         sys = None
         if nxt is not None:
-            # nested fits: var(a4 - a2) = var(a4) - var(a2). The change counts as truncation error only
-            # when it stands out of its own noise (beyond 2 sigma); otherwise the data cannot see it.
-            change = abs(nxt.intercept - fit.intercept)
-            noise = math.sqrt(max(nxt.intercept_err**2 - fit.intercept_err**2, 0.0))
-            sys = change if change > 2.0 * noise else 0.0
+            # the change when the next even term enters; it carries the quartic fit's extra noise too
+            # (var(a4 - a2) = var(a4) - var(a2) for nested fits), so the total error is at most that of
+            # the more flexible fit plus the truncation: conservative, never optimistic
+            sys = abs(nxt.intercept - fit.intercept)
         if sys is None:
             warnings.append(f"{name}: fewer than 4 flows with a cutoff, so the even fit's truncation error is "
                             f"not estimated and its error bar is statistical only")
