@@ -117,3 +117,18 @@ def _toml(doc):
     lines.append("[sweep]")
     lines += [f"{k} = {val(v)}" for k, v in doc["sweep"].items()]
     return "\n".join(lines) + "\n"
+
+
+@pytest.mark.slow
+def test_planner_plan_at_24_deg_keeps_its_promise_on_the_virtual_chute(tmp_path):
+    from granchute.planner import plan_experiment
+
+    target = 0.01
+    plan = plan_experiment("glass-beads", 24.0, target_froude_err=target)  # pilots run the real chain
+    assert plan.predicted_froude_err <= target
+    res = run_campaign(load_campaign(plan.campaign(seed=2024)), tmp_path / "plan24", progress=False)
+    a = res.to_dict()["angles"][0]
+    assert a["critical_froude_err"] <= target
+    assert abs(a["critical_froude"] - 2 / 3) <= 2 * a["critical_froude_err"]
+    hc = theory.critical_thickness_m("glass-beads", 24.0)
+    assert abs(a["critical_thickness_m"] / hc - 1) <= 0.05
