@@ -55,9 +55,11 @@ from granchute.signal import (
     CrossPhase,
     DeltaH,
     Harmonics,
+    NoiseSpectra,
     cross_spectral_phase,
     estimate_forcing_hz,
     extract_harmonics,
+    noise_spectra,
     recording_to_dh,
 )
 
@@ -73,6 +75,7 @@ __all__ = [
     "analyze_file",
     "analyze_recording",
     "dispersion_from_probes",
+    "pair_error_factor",
     "resolve_cycles",
 ]
 
@@ -319,6 +322,102 @@ def resolve_cycles(
     return CycleResolution(reference=ref, phase_rad=phase, method=meth, margin=marg, warnings=tuple(warns))
 
 
+def _delay_fit(q_i: NDArray[np.complex128], q_j: NDArray[np.complex128], nu: NDArray[np.float64], *,
+               max_delay_s: float) -> tuple[float, complex, float, int]:
+    """Fit q_j = g e^{−2πiντ} q_i on a uniform grid of bins (0 where unused): (τ [s], g, coherence, N)."""
+    used = (q_i != 0) & (q_j != 0)
+    N = int(used.sum())
+    qi = np.where(used, q_i, 0)
+    Si = float(np.sum(np.abs(qi) ** 2))
+    Sj = float(np.sum(np.abs(np.where(used, q_j, 0)) ** 2))
+    if N < 2 or not (Si > 0 and Sj > 0):
+        return 0.0, 0j, 0.0, N
+    C = np.conj(qi) * np.where(used, q_j, 0)
+    bin_hz = float(nu[1] - nu[0])
+    L = 8 * int(2 ** math.ceil(math.log2(C.size)))
+    a = np.abs(np.fft.ifft(C, L))  # Σ_m C_m e^{2πi m t/L}: delay τ = t / (L bin_hz)
+    tmax = min(L - 1, int(max_delay_s * L * bin_hz))
+    t = int(np.argmax(a[: tmax + 1]))
+    tt = float(t)
+    if 0 < t < L - 1:
+        den = a[t - 1] - 2 * a[t] + a[t + 1]
+        if den < 0:
+            tt = t + 0.5 * (a[t - 1] - a[t + 1]) / den
+    tau = tt / (L * bin_hz)
+    zt = complex(np.sum(C * np.exp(2j * np.pi * nu * tau)))
+    return tau, zt / Si, abs(zt) ** 2 / (Si * Sj), N
+
+
+def pair_error_factor(ns: NoiseSpectra, i: int, j: int, k: int, *, max_delay_fraction: float = 0.5,
+                      false_alarm: float = 1e-3) -> float:
+    """Variance of ln(c_j/c_i) at harmonic k over its value for independent probe noises.
+
+    Noise that propagates from probe i to probe j (broadband natural noise) gives both harmonic
+    estimates nearly the same relative error, which cancels in the ratio c_j/c_i that σ and v_φ
+    come from (Forterre & Pouliquen 2003, eqs. 3.1–3.2). What is left is (a) the noise not common
+    to the probes (detector noise, a gain g ≠ 1 of common content such as lamp flicker) and (b) the
+    noise that enters probe j's record, or leaves probe i's, during the group delay τ: two
+    independent segments of length τ, of variance 2 (τ/T) v_coh for a record of length T and a
+    coherent relative variance v_coh per probe.
+
+    Next to the harmonic the residual spectra relative to the harmonics obey
+    q_j(ν) = g e^{−2πiντ} q_i(ν) + w(ν) (:class:`granchute.signal.NoiseSpectra`). τ is the peak of
+    the phase transform of conj(q_i) q_j (between 0 and ``max_delay_fraction`` of the record). The
+    incoherent part (a) is measured on windows shifted by τ, which hold the same propagated noise
+    and so no edge terms:
+
+        v_inc = ⟨|q′_j − ĝ e^{−2πiντ} q′_i|²⟩ + |ĝ − 1|² ⟨|q′_i|²⟩,   v_coh = (⟨|q_i|²⟩ + ⟨|q_j|²⟩ − v_inc)/2,
+
+    and f = (v_inc + 2 (τ/T) v_coh) / (⟨|q_i|²⟩ + ⟨|q_j|²⟩). The edge term enters through its
+    expectation: in one record it is a single random draw, which neighbouring bins do not sample
+    independently. When the coherence is not significant (a chance peak at ``false_alarm`` among
+    the delays searched), f is exactly 1: the probes' noises are treated as independent.
+
+    Parameters
+    ----------
+    ns : NoiseSpectra
+        From :func:`granchute.signal.noise_spectra` (with residuals).
+    i, j : int
+        Upstream and downstream probe.
+    k : int
+        Harmonic index (0 for the fundamental).
+    max_delay_fraction : float, keyword-only
+        Largest delay searched, as a fraction of the record.
+    false_alarm : float, keyword-only
+        Probability that independent noises pass the coherence test.
+
+    Returns
+    -------
+    float
+        f ≥ 0 (1 for independent noise), by which var(σ) and var(Δφ) of the pair scale.
+    """
+    nu = ns.offset_hz[k]
+    q_i, q_j = ns.ratio[i, k], ns.ratio[j, k]
+    T = 1.0 / ns.bin_hz
+    tau, _, coh, N = _delay_fit(q_i, q_j, nu, max_delay_s=max_delay_fraction * T)
+    if N < 6:
+        return 1.0
+    trials = max(1.0, max_delay_fraction * N)
+    if coh < 1.0 - (false_alarm / trials) ** (1.0 / (N - 1)):
+        return 1.0
+    used = (q_i != 0) & (q_j != 0)
+    v_tot = float(np.sum(np.abs(q_i[used]) ** 2) + np.sum(np.abs(q_j[used]) ** 2)) / N
+    lag = round(tau * ns.fs_hz)
+    a_i, a_j, nu2, frac = ns.aligned(i, j, lag, k)
+    u2 = (a_i != 0) & (a_j != 0)
+    N2 = int(u2.sum())
+    if N2 < 6:
+        return 1.0
+    Si2 = float(np.sum(np.abs(a_i[u2]) ** 2))
+    zt = complex(np.sum((np.conj(a_i) * a_j * np.exp(2j * np.pi * nu2 * tau))[u2]))
+    g = zt / Si2
+    resid = float(np.sum(np.abs(a_j - g * np.exp(-2j * np.pi * nu2 * tau) * a_i)[u2] ** 2))
+    dof = N2 - 1.0
+    v_inc = (resid / dof + max(abs(g - 1.0) ** 2 * Si2 / N2 - resid / (dof * N2), 0.0)) * frac
+    v_coh = max(v_tot - v_inc, 0.0) / 2.0
+    return float(min((v_inc + 2.0 * (tau / T) * v_coh) / v_tot, 1e3))
+
+
 @dataclass(frozen=True, eq=False)
 class DispersionTable:
     """σ(f) and v_φ(f) per harmonic, probe pair and multi-probe fit.
@@ -409,12 +508,18 @@ def dispersion_from_probes(
     margin_min: float = 0.25,
     close_pair_premise: bool | Literal["auto"] = "auto",
     recording: str | None = None,
+    correlated_errors: bool = True,
+    broadband: bool = True,
 ) -> DispersionTable:
     """σ(f) and v_φ(f) from every probe pair (eqs. 3.1–3.2) and from multi-probe fits (fig. 7).
 
     Errors are 1σ, propagated from the harmonics' errors (noise around each harmonic and
     cycle-to-cycle scatter): err(σ) = √((δa1/a1)² + (δa2/a2)²)/Δx and
-    err(v_φ)/v_φ = √(δφ1² + δφ2²)/Δφ (REFERENCE §5). The fits weight each probe by its errors.
+    err(v_φ)/v_φ = √(δφ1² + δφ2²)/Δφ (REFERENCE §5) for independent probe noises. When ``dh`` is
+    given, noise correlated between probes (broadband natural noise propagating downstream) is
+    measured from the residual spectra next to each harmonic and both errors of a pair scale by
+    √f (:func:`pair_error_factor`); the fits are then generalised least squares with the
+    covariance between probes C_ij = (1 − f_ij)(v_i + v_j)/2 that the pairs imply.
 
     Parameters
     ----------
@@ -426,6 +531,11 @@ def dispersion_from_probes(
         Passed to :func:`resolve_cycles`.
     recording : str, optional
         Name carried in the rows.
+    correlated_errors : bool, keyword-only
+        Measure the noise correlation between probes from ``dh`` (default); False treats the
+        probes' noises as independent.
+    broadband : bool, keyword-only
+        Let ``dh`` fix cycle counts by the broadband cross-spectral method (default).
 
     Returns
     -------
@@ -437,9 +547,21 @@ def dispersion_from_probes(
         raise RecordingError(f"{P} probe: the dispersion relation needs at least two probes")
     if np.unique(x).size != x.size:
         raise RecordingError(f"probe_x_m={x.tolist()} holds equal positions; give distinct probe positions")
-    cyc = resolve_cycles(harmonics, x, dh=dh, fs_hz=fs_hz, speed_guess_m_s=speed_guess_m_s,
+    cyc = resolve_cycles(harmonics, x, dh=dh if broadband else None, fs_hz=fs_hz, speed_guess_m_s=speed_guess_m_s,
                          margin_min=margin_min, close_pair_premise=close_pair_premise)
     warns = list(cyc.warnings)
+    factor = np.ones((K, P, P))
+
+    def order_pair(i: int, j: int) -> tuple[int, int]:
+        return (i, j) if x[i] <= x[j] else (j, i)
+
+    if dh is not None and correlated_errors:
+        ns = noise_spectra(dh, harmonics, fs_hz if not isinstance(dh, DeltaH) else None)
+        for k in range(K):
+            for i in range(P):
+                for j in range(i + 1, P):
+                    factor[k, i, j] = factor[k, j, i] = pair_error_factor(ns, order_pair(i, j)[0],
+                                                                          order_pair(i, j)[1], k)
     a, ae = harmonics.amplitude, harmonics.amplitude_err
     pe = harmonics.phase_err_rad
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -459,7 +581,8 @@ def dispersion_from_probes(
                 i, j = order[ii], order[jj]
                 dx = x[j] - x[i]
                 sig = (lna[j, k] - lna[i, k]) / dx
-                sig_e = math.hypot(lna_err[i, k], lna_err[j, k]) / dx
+                corr = math.sqrt(factor[k, i, j])
+                sig_e = math.hypot(lna_err[i, k], lna_err[j, k]) * corr / dx
                 dphi = cyc.phase_rad[j, k] - cyc.phase_rad[i, k]
                 v = v_e = None
                 res = None
@@ -472,7 +595,7 @@ def dispersion_from_probes(
                     ncyc = math.floor(dphi / (2 * np.pi))
                     if dphi != 0:
                         v = 2 * np.pi * f * dx / dphi
-                        v_e = abs(v) * math.hypot(pe[i, k], pe[j, k]) / abs(dphi)
+                        v_e = abs(v) * math.hypot(pe[i, k], pe[j, k]) * corr / abs(dphi)
                     if dphi <= 0:
                         warns.append(f"harmonic {k + 1} ({f:g} Hz), probes {i}-{j}: the phase decreases "
                                      f"downstream (Δφ = {dphi:.3g} rad): an upstream-travelling wave?")
@@ -490,7 +613,7 @@ def dispersion_from_probes(
                     delta_phase_rad=fnum(dphi)))
         if P >= 3:
             entries.append(_fit_entry(k, f, x=x, lna=lna[:, k], lna_err=lna_err[:, k], cyc=cyc, pe=pe[:, k],
-                                      ext=ext, warns=warns))
+                                      ext=ext, warns=warns, factor=factor[k]))
     hw = list(harmonics.warnings)
     for k in range(K):
         for p in range(P):
@@ -501,30 +624,46 @@ def dispersion_from_probes(
                            warnings=tuple(hw + warns), recording=recording)
 
 
-def _wls_slope(x: NDArray[np.float64], y: NDArray[np.float64], e: NDArray[np.float64]) -> tuple[float, float, float]:
-    """Weighted straight-line fit: (slope, 1σ error, χ²)."""
-    w = 1.0 / e**2
-    S, Sx, Sy = w.sum(), (w * x).sum(), (w * y).sum()
-    Sxx, Sxy = (w * x * x).sum(), (w * x * y).sum()
-    det = S * Sxx - Sx**2
-    slope = (S * Sxy - Sx * Sy) / det
-    icpt = (Sxx * Sy - Sx * Sxy) / det
-    chi2 = float(np.sum(w * (y - icpt - slope * x) ** 2))
-    return float(slope), float(math.sqrt(S / det)), chi2
+def _wls_slope(x: NDArray[np.float64], y: NDArray[np.float64], e: NDArray[np.float64],
+               factor: NDArray[np.float64] | None = None) -> tuple[float, float, float]:
+    """Straight-line fit y = a + s x: (slope, 1σ error, χ²).
+
+    Weighted least squares with errors ``e``; with ``factor`` (pair variance factors f_ij,
+    :func:`pair_error_factor`), generalised least squares with C_ii = e_i², C_ij = (1 − f_ij)(e_i² + e_j²)/2.
+    """
+    v = e**2
+    if factor is None or np.all(factor == 1.0):
+        Ci = np.diag(1.0 / v)
+    else:
+        C = (1.0 - factor) * (v[:, None] + v[None, :]) / 2.0
+        np.fill_diagonal(C, v)
+        lam, U = np.linalg.eigh(C)
+        lam = np.maximum(lam, 1e-6 * float(np.max(lam)))
+        Ci = (U / lam) @ U.T
+    X = np.column_stack([np.ones_like(x), x])
+    F = X.T @ Ci @ X
+    Fi = np.linalg.inv(F)
+    beta = Fi @ (X.T @ Ci @ y)
+    r = y - X @ beta
+    chi2 = float(r @ Ci @ r)
+    return float(beta[1]), float(math.sqrt(Fi[1, 1])), chi2
 
 
 def _fit_entry(k: int, f: float, *, x: NDArray[np.float64], lna: NDArray[np.float64], lna_err: NDArray[np.float64],
-               cyc: CycleResolution, pe: NDArray[np.float64], ext: str, warns: list[str]) -> DispersionEntry:
+               cyc: CycleResolution, pe: NDArray[np.float64], ext: str, warns: list[str],
+               factor: NDArray[np.float64] | None = None) -> DispersionEntry:
     ok = np.isfinite(lna) & np.isfinite(lna_err) & (lna_err > 0)
     sig = sig_e = chi2 = None
+    fac = np.ones((x.size, x.size)) if factor is None else factor
     if ok.sum() >= 2:
-        s, se, c2 = _wls_slope(x[ok], lna[ok], lna_err[ok])
+        s, se, c2 = _wls_slope(x[ok], lna[ok], lna_err[ok], fac[np.ix_(ok, ok)])
         sig, sig_e, chi2 = s, se, c2
     resolved = np.isfinite(cyc.phase_rad[:, k]) & (pe > 0)
     v = v_e = None
     res = margin = None
     if resolved.sum() >= 3:
-        kap, kap_e, _ = _wls_slope(x[resolved], cyc.phase_rad[resolved, k], pe[resolved])
+        kap, kap_e, _ = _wls_slope(x[resolved], cyc.phase_rad[resolved, k], pe[resolved],
+                                   fac[np.ix_(resolved, resolved)])
         if kap > 0:
             v = 2 * np.pi * f / kap
             v_e = v * kap_e / kap
@@ -574,7 +713,8 @@ def analyze_recording(
     margin_min : float, keyword-only
         Smallest accepted cycle margin [cycles].
     broadband : bool, keyword-only
-        Allow the broadband cross-spectral method.
+        Allow the broadband cross-spectral method; False also skips the noise-correlation
+        measurement of the errors (the probes' noises are then treated as independent).
     chunks : iterable of ndarray, keyword-only
         Blocks of counts (n_probes, m) to read instead of ``rec.intensity`` (bounded memory);
         ``rec`` then supplies the metadata only (see :func:`analyze_file`).

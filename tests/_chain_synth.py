@@ -74,3 +74,32 @@ def counts(dh, *, la_m=3.7e-3, h0_m=3e-3, fs=2000.0, i0_counts=20000.0, dark=300
     I = i0_counts * att * lamp * np.exp(-dh / la_m)
     c = dark + I + rng.normal(0, read_noise, size=(P, n))
     return np.clip(np.round(c), -32768, 32767).astype(np.int16)
+
+
+def propagating_trials(trials, x_m, *, fs=200.0, duration=20.0, f0=3.37, amps=(3e-4,), natural_rms=3e-5,
+                       detector_rms=3e-6, seed=0):
+    """δh (trials, P, n) of planted harmonics plus broadband natural noise (0.1–40 Hz, rms at x = 0)
+    propagated with the planted σ(f), v_φ(f) from upstream of the record (no wrap-around), plus
+    independent white detector noise at each probe: the Monte Carlo of correlated probe noise."""
+    rng = np.random.default_rng(seed)
+    x = np.asarray(x_m, dtype=float)
+    n = round(duration * fs)
+    t = np.arange(n) / fs
+    Y = np.zeros((trials, x.size, n))
+    for k, A in enumerate(amps, start=1):
+        f = k * f0
+        for p, xp in enumerate(x):
+            Y[:, p] += A * np.exp(sigma(f) * xp) * np.cos(2 * np.pi * f * t - 0.4 * k - 2 * np.pi * f * xp / v_phi(f))
+    if natural_rms > 0:
+        pad = int(4 * fs)
+        m = n + pad
+        fr = np.fft.rfftfreq(m, 1 / fs)
+        band = (fr > 0.1) & (fr < 40)
+        spec = np.zeros((trials, fr.size), complex)
+        spec[:, band] = rng.normal(size=(trials, band.sum())) + 1j * rng.normal(size=(trials, band.sum()))
+        spec *= natural_rms / np.fft.irfft(spec, m, axis=-1).std()
+        kap = np.where(fr > 0, 2 * np.pi * fr / v_phi(np.maximum(fr, 1e-9)), 0.0)
+        for p, xp in enumerate(x):
+            Y[:, p] += np.fft.irfft(spec * np.exp((sigma(fr) - 1j * kap) * xp), m, axis=-1)[:, pad:]
+    Y += rng.normal(0, detector_rms, Y.shape)
+    return Y

@@ -67,7 +67,10 @@ def test_monte_carlo_fft_nearest_bin_is_biased_at_10_37_cycles():
 
 
 def _pair_rows(H, i, j):
-    sl = [i, j]
+    return _rows(H, [i, j])
+
+
+def _rows(H, sl):
     return replace(H, complex_amplitude=H.complex_amplitude[sl], amplitude=H.amplitude[sl],
                    phase_rad=H.phase_rad[sl], amplitude_err=H.amplitude_err[sl], phase_err_rad=H.phase_err_rad[sl],
                    cov=H.cov[sl], per_cycle=H.per_cycle[sl], noise_psd=H.noise_psd[sl],
@@ -94,6 +97,42 @@ def test_monte_carlo_sigma_and_phase_velocity_errors_are_calibrated():
     cs, cv = np.mean(np.abs(zs) < 1), np.mean(np.abs(zv) < 1)
     assert 0.65 <= cs <= 0.71, cs
     assert 0.65 <= cv <= 0.71, cv
+
+
+@pytest.mark.parametrize("noise", ["independent", "propagating"])
+def test_monte_carlo_pair_and_fit_errors_calibrated_with_correlated_probe_noise(noise):
+    """2000 trials, 3 probes (0.06, 0.10, 0.66 m): 1σ intervals of σ and v_φ cover the truth in
+    68 % ± 3 % of trials, for every pair and the fit, both with independent detector noise and with
+    broadband natural noise propagating from probe to probe (which the independent formula
+    over-estimates 3–10×: the common error cancels in the ratio c_j/c_i)."""
+    from tests._chain_synth import propagating_trials, sigma, v_phi
+
+    n_trials, fs, f0, x = 2000, 200.0, 3.37, (0.06, 0.10, 0.66)
+    nat, det = (0.0, 3e-5) if noise == "independent" else (3e-5, 3e-6)
+    Y = propagating_trials(n_trials, x, fs=fs, f0=f0, natural_rms=nat, detector_rms=det, seed=5)
+    n = Y.shape[-1]
+    H = signal.extract_harmonics(Y.reshape(-1, n), fs, f0, harmonics=1, drift_degree=1)
+    z: dict[tuple[int, ...], list[tuple[float, float]]] = {}
+    naive = []
+    for k in range(n_trials):
+        rows = _rows(H, [3 * k, 3 * k + 1, 3 * k + 2])
+        tab = dispersion.dispersion_from_probes(rows, x, dh=Y[k], fs_hz=fs, speed_guess_m_s=float(v_phi(f0)),
+                                               broadband=False)
+        for e in tab.entries:
+            z.setdefault(e.probe_indices, []).append(((e.sigma_per_m - sigma(f0)) / e.sigma_err_per_m,
+                                                      (e.phase_velocity_m_s - v_phi(f0)) / e.phase_velocity_err_m_s))
+        e01 = tab.entries[0]
+        naive.append((e01.sigma_per_m - sigma(f0)) / (math.hypot(*(rows.amplitude_err[:2, 0] / rows.amplitude[:2, 0]))
+                                                      / 0.04))
+    assert set(z) == {(0, 1), (0, 2), (1, 2), (0, 1, 2)}
+    for key, v in z.items():
+        cover = np.mean(np.abs(np.array(v)) < 1, axis=0)
+        assert np.all((0.65 <= cover) & (cover <= 0.71)), (key, cover)
+    naive_rms = float(np.sqrt(np.mean(np.square(naive))))
+    if noise == "propagating":
+        assert naive_rms < 0.3  # the independent formula is far too pessimistic for the close pair
+    else:
+        assert 0.9 < naive_rms < 1.1
 
 
 # ------------------------------------------------------------------ counts → δh
