@@ -537,7 +537,10 @@ def plan(scene: Scene) -> Plan:
         stages = ("forcing", "linear-propagation (probes only)", "detector")
     else:
         lam1 = v_phi / (periodic.frequency_hz if periodic is not None else scene.noise_band_hz[1])
-        dx = scene.dx_m if scene.dx_m is not None else min(5e-4, lam1 / 80.0)
+        # 80 cells per wavelength of the fundamental, at most 1 mm: sigma within 0.6 % at 5 Hz
+        # (benchmarks/bench_chute.py), and the minimal campaign's F_c and h_c unchanged to 4 digits
+        # against 0.5 mm, at a quarter of the cost
+        dx = scene.dx_m if scene.dx_m is not None else min(1e-3, lam1 / 80.0)
         sponge = max(0.3, 1.5 * lam1)
         length = x_max + max(0.05, 0.5 * lam1) + sponge
         grid = GridPlan(n_cells=math.ceil(length / dx), length_m=length, dx_m=length / math.ceil(length / dx),
