@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "atomic_write_text", "json_safe"]
+__all__ = ["atomic_path", "atomic_write_text", "json_safe", "load_toml"]
 
 
 @contextlib.contextmanager
@@ -74,3 +74,33 @@ def json_safe(obj: Any) -> Any:
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
+
+
+def load_toml(path: str | Path, *, what: str) -> dict[str, Any]:
+    """Read a TOML file (a scene, a campaign, a material), with errors that name the file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    what : str
+        What the file is, for the messages (``"scene"``, ``"campaign"``).
+
+    Raises
+    ------
+    granchute.errors.SceneError
+        For a missing file or invalid TOML.
+    """
+    import tomllib
+
+    from granchute.errors import SceneError
+
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise SceneError(f"{what} file {path} does not exist") from exc
+    except IsADirectoryError as exc:
+        raise SceneError(f"{what} file {path} is a folder; give the {what} TOML file") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{path} is not valid TOML: {exc}") from exc

@@ -33,7 +33,6 @@ import json
 import logging
 import math
 import os
-import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -43,7 +42,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from granchute._fileio import atomic_path, atomic_write_text, json_safe
+from granchute._fileio import atomic_path, atomic_write_text, json_safe, load_toml
 from granchute.errors import CampaignError, GranchuteError, SceneError
 from granchute.threshold import Threshold, cutoff_frequency, extrapolate_threshold
 
@@ -171,13 +170,7 @@ def load_campaign(source: str | Path | Mapping[str, Any]) -> Campaign:
         where = "campaign"
     else:
         where = str(source)
-        try:
-            with open(source, "rb") as fh:
-                doc = tomllib.load(fh)
-        except FileNotFoundError as exc:
-            raise SceneError(f"{where}: no such campaign file") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise SceneError(f"{where}: not valid TOML: {exc}") from exc
+        doc = load_toml(source, what="campaign")
     if "base" not in doc or not isinstance(doc["base"], Mapping):
         raise SceneError(f"{where}: no [base] table (the scene used for every run)")
     sweep = doc.get("sweep", {})

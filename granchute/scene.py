@@ -40,7 +40,6 @@ import copy
 import json
 import logging
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -49,6 +48,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from granchute._fileio import load_toml
 from granchute.chute import forcing as fz
 from granchute.chute.linear import propagate, transfer
 from granchute.errors import GranchuteError, SceneError
@@ -273,15 +273,8 @@ def load_scene(source: str | Path | Mapping[str, Any]) -> Scene:
         doc: dict[str, Any] = copy.deepcopy(dict(source))
         where = "scene"
     else:
-        path = Path(source)
-        where = str(path)
-        try:
-            with open(path, "rb") as fh:
-                doc = tomllib.load(fh)
-        except FileNotFoundError as exc:
-            raise SceneError(f"scene file {where} does not exist") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise SceneError(f"{where} is not valid TOML: {exc}") from exc
+        where = str(source)
+        doc = load_toml(source, what="scene")
     unknown = sorted(set(doc) - set(_TABLES))
     if unknown:
         raise SceneError(f"{where}: unknown tables {unknown}; a scene has {sorted(_TABLES)}")
