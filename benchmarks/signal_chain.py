@@ -5,7 +5,9 @@
    rfft of the record, nearest bin), at 10.37 cycles.
 2. The full chain per probe on a 6 M-sample int16 recording (counts → δh → 10 harmonics) against
    the read floor (``np.add.reduce`` of the counts; goal ≤ 5×) and against a plain numpy baseline
-   (float64 log + full rfft + nearest bins; goal ≥ 8× slower than ours), with both errors.
+   (float64 log + full rfft + nearest bins; goal ≥ 8× slower than ours), with both errors. The
+   three are timed round-robin (best of 7 rounds each), so that a shared machine's load falls on
+   all of them alike.
 
 Run: ``nice python benchmarks/signal_chain.py`` (about 30 s on 2 shared cores).
 """
@@ -17,6 +19,19 @@ import time
 import numpy as np
 
 from granchute import signal
+
+
+def _interleaved_best(fns, rounds=7):
+    """Best time of each function, measured round-robin so that all see the same machine load."""
+    for fn in fns:
+        fn()
+    ts = [[] for _ in fns]
+    for _ in range(rounds):
+        for i, fn in enumerate(fns):
+            t = time.perf_counter()
+            fn()
+            ts[i].append(time.perf_counter() - t)
+    return [min(v) for v in ts]
 
 
 def _best(fn, repeat=5):
@@ -81,7 +96,7 @@ def full_chain(n=6_000_000, fs=100_000.0, f0=3.07, K=10):
         x = -la * np.log(counts[0].astype(np.float64) - 200.0)
         return nearest_bin(x - x.mean(), fs, f0, K)
 
-    t_read, t_ours, t_base = _best(read_floor), _best(ours), _best(baseline, 3)
+    t_read, t_ours, t_base = _interleaved_best([read_floor, ours, baseline])
     e_ours = np.max(np.abs(ours() - c_true) / amps)
     e_base = np.max(np.abs(baseline() - c_true) / amps)
     print(f"full chain per probe, {n} int16 samples, {K} harmonics (block {signal._auto_block(fs)})")

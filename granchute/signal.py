@@ -32,7 +32,9 @@ a_lnI, i.e. below 1e-4 a_lnI² at the default block length: negligible.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
 import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -71,6 +73,83 @@ DEFAULT_METHOD: Method = "lsq"
 """Default extraction: least squares, the better of the two in benchmarks/harmonic_methods.py."""
 
 _CHUNK_SAMPLES = 1 << 20
+_SUB_SAMPLES = 1 << 16
+"""Samples per probe converted and block-summed at a time: the float copy stays in the L2 cache."""
+
+
+# ============================================================================ BLAS threads
+_BLAS: dict[str, Any] = {"funcs": None, "depth": 0, "saved": []}
+_BLAS_LOCK = threading.Lock()
+_BLAS_SYMBOLS = (
+    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+    ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+    ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+    ("openblas_get_num_threads", "openblas_set_num_threads"),
+)
+
+
+def _openblas_thread_controls() -> list[tuple[Any, Any]]:
+    """(get, set) thread-count functions of every OpenBLAS loaded in this process (found once).
+
+    Found through ``/proc/self/maps`` (Linux), so it covers numpy's bundled ``scipy_openblas`` and
+    a system or conda ``libopenblas``; elsewhere, or for another BLAS, the list is empty and
+    :func:`_single_thread_blas` does nothing.
+    """
+    if _BLAS["funcs"] is None:
+        import ctypes
+
+        funcs: list[tuple[Any, Any]] = []
+        try:
+            with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
+                paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower() and "/" in ln})
+        except OSError:
+            paths = []
+        for path in paths:
+            try:
+                lib = ctypes.CDLL(path)
+            except OSError:
+                continue
+            for get_name, set_name in _BLAS_SYMBOLS:
+                get_f, set_f = getattr(lib, get_name, None), getattr(lib, set_name, None)
+                if get_f is not None and set_f is not None:
+                    get_f.restype = ctypes.c_int
+                    set_f.argtypes = [ctypes.c_int]
+                    set_f.restype = None
+                    funcs.append((get_f, set_f))
+                    break
+        _BLAS["funcs"] = funcs
+    return list(_BLAS["funcs"])
+
+
+@contextlib.contextmanager
+def _single_thread_blas() -> Iterator[None]:
+    """Run the enclosed BLAS calls on one thread, then restore OpenBLAS's thread count.
+
+    The signal chain's matrix products (block sums, the block GEMM of the least squares) are
+    memory-bound: a second BLAS thread does not speed them up, and on a shared machine its
+    synchronisation and spin-waiting slow every step down, the next passes over memory included
+    (2–3× on the 2-core machine of REFERENCE §6). Nested and concurrent uses share one saved value.
+    The number of threads only changes the order of float32 additions inside the products, i.e.
+    results within float rounding.
+    """
+    with _BLAS_LOCK:
+        if _BLAS["depth"] == 0:
+            funcs = _openblas_thread_controls()
+            _BLAS["saved"] = [(set_f, int(get_f())) for get_f, set_f in funcs]
+            for set_f, nt in _BLAS["saved"]:
+                if nt != 1:
+                    set_f(1)
+        _BLAS["depth"] += 1
+    try:
+        yield
+    finally:
+        with _BLAS_LOCK:
+            _BLAS["depth"] -= 1
+            if _BLAS["depth"] == 0:
+                for set_f, nt in _BLAS["saved"]:
+                    if nt != 1:
+                        set_f(nt)
+                _BLAS["saved"] = []
 
 
 # ============================================================================ counts → δh
@@ -255,7 +334,7 @@ def counts_to_dh(
     else:
         ftype = np.float32 if precision == "float32" else np.float64
     sums: list[NDArray[Any]] = []
-    goods: list[NDArray[Any]] = []
+    goods: list[NDArray[Any] | None] = []
     any_masked = False
     n_read = 0
     n_probes = -1
@@ -263,6 +342,8 @@ def counts_to_dh(
     dark = None
     carry: NDArray[Any] | None = None
     ones = np.ones(b, dtype=ftype)
+    sub = b * max(1, (_SUB_SAMPLES // b) // 64 * 64)  # whole groups of 64 blocks (same BLAS row tiling)
+    scratch: NDArray[Any] | None = None
     for piece in chunks:
         raw = np.atleast_2d(np.asarray(piece))
         if n_probes < 0:
@@ -272,6 +353,7 @@ def counts_to_dh(
             if dark_counts is not None:
                 dk = np.asarray(dark_counts, dtype=np.float64).reshape(-1, 1)
                 dark = np.broadcast_to(dk, (n_probes, 1)).astype(ftype)
+            scratch = np.empty(n_probes * sub, dtype=ftype)
         elif raw.shape[0] != n_probes:
             raise RecordingError(f"{source}: a chunk has {raw.shape[0]} probes, expected {n_probes}")
         n_read += raw.shape[1]
@@ -284,43 +366,27 @@ def counts_to_dh(
             raw = raw[:, :usable]
         if usable == 0:
             continue
-        satmask = None
-        if adc_max_counts is not None or adc_min_counts is not None:
-            hi = adc_max_counts if adc_max_counts is not None else np.inf
-            lo = adc_min_counts if adc_min_counts is not None else -np.inf
-            if raw.max() >= hi or raw.min() <= lo:
-                satmask = (raw >= hi) | (raw <= lo)
-                sat += satmask.sum(axis=1)
-        x = raw.astype(ftype)
-        if dark is not None:
-            x -= dark
-        bad = satmask
-        if x.min() <= 0:
-            npmask = x <= 0
-            cnt = npmask.sum(axis=1)
-            if nonpositive == "raise":
-                raise RecordingError(
-                    f"{source}: {int(cnt.sum())} samples are at or below the dark level "
-                    f"(dark_counts={dark_counts!r}); no logarithm exists there. Check --dark-counts, "
-                    f"or let granchute mask them (nonpositive='mask')"
-                )
-            nonpos += cnt
-            bad = npmask if bad is None else (bad | npmask)
-        if bad is not None and bad.any():
-            any_masked = True
-            x[bad] = 0
-            g = ((~bad).astype(ftype).reshape(-1, b) @ ones).reshape(n_probes, -1)
-        else:
-            g = None
-        s = (x.reshape(-1, b) @ ones).reshape(n_probes, -1)
-        sums.append(s)
-        goods.append(g if g is not None else np.full(s.shape, b, dtype=ftype))
+        assert scratch is not None
+        # Work through the chunk in cache-sized pieces: the conversion, the checks and the block
+        # sums then read the float copy from cache, and the counts cross memory only once.
+        with _single_thread_blas():
+            for s0 in range(0, usable, sub):
+                r = raw[:, s0:s0 + sub]
+                x = scratch[: r.size].reshape(r.shape)
+                s, g, masked = _block_sums(r, x, dark=dark, ones=ones, sat=sat, nonpos=nonpos,
+                                           adc_min_counts=adc_min_counts, adc_max_counts=adc_max_counts,
+                                           nonpositive=nonpositive, dark_counts=dark_counts, source=source)
+                any_masked |= masked
+                sums.append(s)
+                goods.append(g)
     if n_probes < 0 or not sums:
         raise RecordingError(f"{source}: no samples to analyse (fewer than block={b} per probe)")
     total = np.concatenate(sums, axis=1)
-    ngood = np.concatenate(goods, axis=1)
+    ngood = (np.concatenate([np.full(s.shape, b, dtype=ftype) if g is None else g
+                             for s, g in zip(sums, goods, strict=True)], axis=1)
+             if any_masked else None)
     mask = None
-    if any_masked:
+    if ngood is not None:
         mask = ngood <= 0
         total = np.where(mask, 1.0, total / np.maximum(ngood, 1)).astype(ftype)
     else:
@@ -361,6 +427,95 @@ def counts_to_dh(
     return DeltaH(dh=dh, fs_hz=fs_out, t0_s=float(t0_s), delay_s=(b - 1) / (2.0 * fs_hz), block=b,
                   source_fs_hz=float(fs_hz), la_m=la_m, mask=mask, n_nonpositive=nonpos, n_saturated=sat,
                   n_source_samples=n_read, warnings=tuple(warns))
+
+
+def _block_sums(
+    raw: NDArray[Any],
+    x: NDArray[Any],
+    *,
+    dark: NDArray[Any] | None,
+    ones: NDArray[Any],
+    sat: NDArray[np.int64],
+    nonpos: NDArray[np.int64],
+    adc_min_counts: float | None,
+    adc_max_counts: float | None,
+    nonpositive: str,
+    dark_counts: Any,
+    source: str,
+) -> tuple[NDArray[Any], NDArray[Any] | None, bool]:
+    """Sums of ``ones.size`` consecutive counts minus the dark level, bad samples left out.
+
+    Parameters
+    ----------
+    raw : ndarray, shape (n_probes, m)
+        Counts; m is a multiple of the block length.
+    x : ndarray, shape (n_probes, m)
+        Float scratch buffer of the log's type, overwritten with the dark-corrected counts.
+    dark : ndarray, shape (n_probes, 1), or None
+        Dark level in the float type.
+    ones : ndarray, shape (block,)
+        Ones in the float type (the block sum is a matrix-vector product).
+    sat, nonpos : ndarray of int, shape (n_probes,)
+        Running counts of saturated and non-positive samples, updated in place.
+    adc_min_counts, adc_max_counts : float or None
+        ADC range.
+    nonpositive : {"mask", "raise"}
+        Policy for counts at or below the dark level.
+    dark_counts : object
+        The user's dark level, for messages.
+    source : str
+        Name used in messages.
+
+    Returns
+    -------
+    sums : ndarray, shape (n_probes, m // block)
+        Block sums of the usable dark-corrected counts.
+    good : ndarray, shape (n_probes, m // block), or None
+        Number of usable counts in each block; None when all are usable.
+    masked : bool
+        Whether any sample was left out.
+    """
+    n_probes = raw.shape[0]
+    b = ones.size
+    integer = raw.dtype.kind in "iu"
+    satmask = None
+    if adc_max_counts is not None or adc_min_counts is not None:
+        hi = adc_max_counts if adc_max_counts is not None else np.inf
+        lo = adc_min_counts if adc_min_counts is not None else -np.inf
+        if raw.max() >= hi or raw.min() <= lo:
+            satmask = (raw >= hi) | (raw <= lo)
+            sat += satmask.sum(axis=1)
+    if dark is not None:
+        np.subtract(raw, dark, out=x, dtype=x.dtype)
+    else:
+        np.copyto(x, raw, casting="unsafe")
+    if integer:
+        # x = fl(raw) - fl(dark) is exact in sign (IEEE subtraction is zero only for equal
+        # operands), so x <= 0 exactly where raw <= dark: test the narrow counts instead.
+        thr = dark[:, 0] if dark is not None else 0
+        any_nonpos = bool(np.any(raw.min(axis=1) <= thr))
+    else:
+        any_nonpos = bool(x.min() <= 0)
+    bad = satmask
+    if any_nonpos:
+        npmask = x <= 0
+        cnt = npmask.sum(axis=1)
+        if nonpositive == "raise":
+            raise RecordingError(
+                f"{source}: {int(cnt.sum())} samples are at or below the dark level "
+                f"(dark_counts={dark_counts!r}); no logarithm exists there. Check --dark-counts, "
+                f"or let granchute mask them (nonpositive='mask')"
+            )
+        nonpos += cnt
+        bad = npmask if bad is None else (bad | npmask)
+    g = None
+    masked = False
+    if bad is not None and bad.any():
+        masked = True
+        x[bad] = 0
+        g = ((~bad).astype(x.dtype).reshape(-1, b) @ ones).reshape(n_probes, -1)
+    s = (x.reshape(-1, b) @ ones).reshape(n_probes, -1)
+    return s, g, masked
 
 
 def _chain_first(first: NDArray[Any], rest: Iterator[NDArray[Any]]) -> Iterator[NDArray[Any]]:
@@ -603,8 +758,9 @@ def extract_harmonics(
         raise RecordingError(f"the record ({n / fs:g} s) holds less than one cycle of f0={f0_hz:g} Hz; "
                              f"record longer")
     if method == "lsq":
-        c, cov, per, noise_var, per_var, block_s, wn = _lsq(y, fs, f0_hz, K=K, D=int(drift_degree),
-                                                            cpb=int(cycles_per_block), mask=m)
+        with _single_thread_blas():
+            c, cov, per, noise_var, per_var, block_s, wn = _lsq(y, fs, f0_hz, K=K, D=int(drift_degree),
+                                                                cpb=int(cycles_per_block), mask=m)
     elif method == "fft":
         c, cov, per, noise_var, per_var, block_s, wn = _fft_bins(y, fs, f0_hz, K=K, D=int(drift_degree), mask=m)
     else:

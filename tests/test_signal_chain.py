@@ -177,6 +177,38 @@ def test_chunked_iterable_equals_array_and_memmap(tmp_path):
     assert a.dh.shape == (3, 70001 // 7)
 
 
+
+def test_cache_sized_pieces_and_integer_dark_test_match_the_float_path(monkeypatch):
+    """Counts are converted in cache-sized pieces and tested against the dark level as integers:
+    the same δh and masks as one float pass (a sample exactly at the dark level is non-positive)."""
+    fs = 5000.0
+    c = (1000 + 500 * np.sin(np.arange(2 * 50003) * 0.01)).astype(np.int16).reshape(2, -1)
+    c[0, 777] = 200  # exactly at the dark level
+    c[1, 4000:4013] = 150
+    kw = dict(dark_counts=[200.0, 200.0], adc_max_counts=1499, block=7)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataQualityWarning)
+        ref = signal.counts_to_dh(c.astype(np.float64), fs, precision="float32", **kw)
+        monkeypatch.setattr(signal, "_SUB_SAMPLES", 7 * 64 * 3)
+        small = signal.counts_to_dh(c, fs, chunk_samples=10000, **kw)
+    np.testing.assert_array_equal(small.n_nonpositive, ref.n_nonpositive)
+    np.testing.assert_array_equal(small.n_saturated, ref.n_saturated)
+    assert small.n_nonpositive.tolist() == [1, 13]
+    assert small.mask is not None and ref.mask is not None
+    np.testing.assert_array_equal(small.mask, ref.mask)
+    np.testing.assert_allclose(small.dh, ref.dh, rtol=0, atol=1e-6)
+
+
+def test_blas_thread_count_is_restored():
+    controls = signal._openblas_thread_controls()
+    before = [get() for get, _ in controls]
+    with signal._single_thread_blas():
+        assert all(get() == 1 for get, _ in controls)
+        with signal._single_thread_blas():
+            assert all(get() == 1 for get, _ in controls)
+        assert all(get() == 1 for get, _ in controls)
+    assert [get() for get, _ in controls] == before
+
 def test_dark_and_saturated_samples_are_masked_counted_and_harmless():
     fs, n, f0 = 5000.0, 100000, 4.1
     t = np.arange(n) / fs
