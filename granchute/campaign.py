@@ -242,12 +242,11 @@ def _execute(spec: RunSpec, speed_guess: float | None, source: str | None,
 
 def _speed_from(df: pd.DataFrame) -> float | None:
     """The fundamental's phase velocity a finished run measured (multi-probe fit first), for the next run."""
-    if df.empty or "phase_velocity_m_s" not in df:
+    if df.empty:
         return None
-    fund = df[(df.get("harmonic") == 1)] if "harmonic" in df else df
+    fund = df[df["harmonic"] == 1]
     for method in ("fit", "pair"):
-        sel = fund[fund.get("method") == method] if "method" in fund else fund
-        v = pd.to_numeric(sel["phase_velocity_m_s"], errors="coerce").dropna()
+        v = pd.to_numeric(fund.loc[fund["method"] == method, "phase_velocity_m_s"], errors="coerce").dropna()
         if not v.empty:
             return float(v.iloc[0])
     return None
