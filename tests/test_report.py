@@ -48,3 +48,21 @@ def test_report_cli_and_bad_folder(campaign_dir, tmp_path):
     p = subprocess.run([sys.executable, "-m", "granchute", "report", str(tmp_path / "empty"), "-o",
                         str(tmp_path / "g")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 1 and "no campaign.json" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_report_of_a_recording_draws_figures_6_7_8(tmp_path):
+    from granchute import scene
+    from granchute.recording import write_recording
+
+    sc = {"flow": {"material": "glass-beads", "theta_deg": 29.0, "froude": 1.02},
+          "forcing": {"frequency_hz": 3.0, "amplitude_mm": 0.01},
+          "probes": {"x_m": [0.06, 0.10, 0.66]}, "record": {"duration_s": 3.0, "fs_hz": 100000, "seed": 4}}
+    path = write_recording(scene.run_scene(scene.load_scene(sc)), tmp_path / "run.npz")
+    p = subprocess.run([sys.executable, "-m", "granchute", "report", str(path), "-o", str(tmp_path / "figs"),
+                        "--speed-guess-m-s", "0.33"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    names = {q.name for q in (tmp_path / "figs").iterdir()}
+    assert {"run_traces_spectra.png", "run_amplitude_vs_x.png", "run_dispersion.png", "run_dispersion.csv"} <= names
+    table = pd.read_csv(tmp_path / "figs" / "run_dispersion.csv")
+    fund = table[(table["harmonic"] == 1) & (table["method"] == "fit")].iloc[0]
+    assert fund["phase_velocity_m_s"] == pytest.approx(0.326, rel=0.01)
