@@ -234,6 +234,7 @@ def plot_stability_diagram(measured: pd.DataFrame, theory: Mapping[str, pd.DataF
             a.plot(c["theta_deg"], c[col] * scale, "-", lw=1, label=name)
         a.set(xlabel="θ [deg]", ylabel=lab)
         a.legend(fontsize=7)
+    ax[0, 0].set_yscale("log")
     ax[0, 0].set_title("stability diagram (θ, h): unstable above")
     ax[0, 1].set_title("stability diagram (θ, F): unstable above")
     return fig

@@ -62,7 +62,7 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
     fund = runs[(runs["harmonic"] == 1) & (runs["method"] == "fit")]
     if fund.empty:
         fund = runs[(runs["harmonic"] == 1) & (runs["method"] == "pair")]
-    fgrid = np.linspace(0.25, max(float(runs["frequency_hz"].max()) * 1.1, 1.0), 120)
+    fgrid = np.linspace(0.25, max(float(fund["frequency_hz"].max()) * 1.1, 1.0), 120)  # the forcing range
 
     for th in thresholds:
         tag = f"theta{th.theta_deg:g}"
@@ -87,9 +87,10 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
         written.append(_write_csv(nc, figs / f"theory_neutral_curve_{tag}.csv"))
 
     measured = thresholds_frame(thresholds)
-    lo, hi = mat.delta1_deg + 0.5, mat.delta2_deg - 0.3
+    lo, hi = mat.delta1_deg + 1.0, mat.delta2_deg - 0.3
     thetas = np.linspace(lo, hi, 60)
-    diag = {f"theory α = {a:g}": theory.stability_diagram(mat, thetas, alpha=a) for a in (1.0, 1.25, 4 / 3)}
+    diag = {f"theory α = {name}": theory.stability_diagram(mat, thetas, alpha=a)
+            for name, a in (("1", 1.0), ("5/4", 1.25), ("4/3", 4 / 3))}
     written += plots.save_figure(plots.plot_stability_diagram(measured, diag), figs / "stability_diagram", pdf=pdf)
     written.append(_write_csv(diag["theory α = 1"], figs / "theory_stability_diagram.csv"))
 
