@@ -51,13 +51,51 @@ def _pyfftw() -> Any:
         mod: Any = False
         if os.environ.get("GRANCHUTE_FFT_BACKEND", "").lower() != "scipy":
             try:
-                import pyfftw
-
-                mod = pyfftw
+                mod = _import_pyfftw_core()
             except ImportError:  # pragma: no cover - pyfftw is a core dependency
                 mod = False
         _STATE["pyfftw"] = mod
     return _STATE["pyfftw"] or None
+
+
+def _import_pyfftw_core() -> Any:
+    """``import pyfftw`` without running ``pyfftw.interfaces`` (about 0.5 s saved per process).
+
+    ``pyfftw/__init__.py`` imports its ``interfaces`` subpackage, which imports ``scipy.fftpack``
+    and, when dask is installed, ``dask.array``: about 0.55 s of a ``granchute analyze`` start-up,
+    for wrappers granchute never uses (it needs only ``FFTW``, ``empty_aligned`` and the wisdom
+    functions). A placeholder module stands in for ``pyfftw.interfaces`` while pyfftw's package
+    runs and is removed at once, so that a later ``import pyfftw.interfaces`` (by anyone) imports
+    the real one. When pyfftw is already imported, it is returned as it is.
+
+    Returns
+    -------
+    module
+        ``pyfftw``.
+
+    Raises
+    ------
+    ImportError
+        When pyfftw is not installed.
+    """
+    import sys
+    import types
+
+    if "pyfftw" in sys.modules:
+        return sys.modules["pyfftw"]
+    name = "pyfftw.interfaces"
+    placeholder = None
+    if name not in sys.modules:
+        placeholder = types.ModuleType(name)
+        sys.modules[name] = placeholder
+    try:
+        import pyfftw
+    finally:
+        if placeholder is not None and sys.modules.get(name) is placeholder:
+            del sys.modules[name]
+    if placeholder is not None and getattr(pyfftw, "interfaces", None) is placeholder:
+        delattr(pyfftw, "interfaces")
+    return pyfftw
 
 
 def _wisdom_path(pyfftw: Any) -> Path:

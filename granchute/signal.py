@@ -1044,6 +1044,7 @@ class NoiseSpectra:
     reference: NDArray[np.complex128] | None = None
     frequency_hz: NDArray[np.float64] | None = None
     exclude_hz: tuple[float, ...] = ()
+    _spectra: dict[tuple[int, int], NDArray[np.complex128]] = field(default_factory=dict, repr=False)
 
     def aligned(self, i: int, j: int, lag: int, k: int) -> tuple[NDArray[np.complex128], NDArray[np.complex128],
                                                                    NDArray[np.float64], float]:
@@ -1055,13 +1056,16 @@ class NoiseSpectra:
         """
         if self.residual is None or self.reference is None or self.frequency_hz is None:
             raise RecordingError("these NoiseSpectra hold no residuals; make them with signal.noise_spectra")
-        import scipy.fft
-
         n = self.residual.shape[1]
         nf = _fast_len(max(16, n - lag))
-        pair = np.stack([self.residual[i, :nf], self.residual[j, lag:lag + nf]])
-        # a new length per delay: scipy.fft, not an FFTW plan per length (planning would dominate)
-        X = np.asarray(scipy.fft.rfft(pair, axis=-1), dtype=np.complex128)
+        # a new length per delay: pocketfft, not an FFTW plan per length (planning would dominate);
+        # numpy's, which is scipy.fft's own code (bit for bit), without importing scipy.fft (0.25 s).
+        # Probe i's window [0, nf) does not depend on the delay: its spectrum is kept per (i, nf).
+        key = (i, nf)
+        if key not in self._spectra:
+            self._spectra[key] = np.asarray(np.fft.rfft(self.residual[i, :nf]), dtype=np.complex128)
+        X = np.stack([self._spectra[key],
+                      np.asarray(np.fft.rfft(self.residual[j, lag:lag + nf]), dtype=np.complex128)])
         q, off, _ = _bins_near(X, self.frequency_hz[k:k + 1], self.reference[[i, j], k:k + 1], self.fs_hz, nf,
                                  half_hz=float(np.max(np.abs(self.offset_hz[k]))), exclude_hz=self.exclude_hz,
                                  shift=lag)
@@ -1093,6 +1097,67 @@ def _bins_near(X: NDArray[np.complex128], freqs: NDArray[np.float64], cc: NDArra
         ratio = Xb / (cc[:, :, None] * (nf / 2.0))
     ratio = np.where(usable[None] & np.isfinite(ratio), ratio, 0.0)
     return ratio.astype(np.complex128), off.astype(np.float64), usable
+
+
+def _legendre_fit(V: NDArray[Any], Y: NDArray[Any]) -> NDArray[np.float64]:
+    """Least-squares coefficients of the columns of ``Y`` on a Legendre basis ``V`` (legvander on [−1, 1]).
+
+    By the normal equations: on a uniform grid the Legendre columns are nearly orthogonal (the
+    Gram matrix of degree ≤ 3 has a condition number below 10), so this equals an SVD-based
+    ``lstsq`` to float64 rounding at a fifth of its cost on long records.
+
+    Parameters
+    ----------
+    V : ndarray, shape (n, D + 1)
+        Legendre–Vandermonde matrix.
+    Y : ndarray, shape (n, m)
+        Data columns.
+
+    Returns
+    -------
+    ndarray, shape (D + 1, m)
+        Coefficients.
+    """
+    with _single_thread_blas():
+        G = V.T @ V
+        h = V.T @ Y
+    return np.asarray(np.linalg.solve(G, h), dtype=np.float64)
+
+
+def _harmonic_model(cc: NDArray[np.complex128], w: NDArray[np.float64], n: int,
+                    block: int = 2048) -> NDArray[np.float64]:
+    """Σ_k Re(c_pk e^{i w_k s}) for s = 0 … n − 1, every probe, as one complex matrix product.
+
+    Samples are taken in blocks of ``block``: e^{i w (s0 + t)} = e^{i w s0} e^{i w t}, so that only
+    K (block + n/block) cosines and sines are evaluated instead of 2 K n (the same values to
+    float64 rounding, ~1e-15 of the amplitudes).
+
+    Parameters
+    ----------
+    cc : ndarray of complex, shape (n_probes, K)
+        Complex amplitudes c (first sample at s = 0).
+    w : ndarray, shape (K,)
+        Angular frequencies [rad/sample].
+    n : int
+        Number of samples.
+    block : int
+        Samples per block.
+
+    Returns
+    -------
+    ndarray, shape (n_probes, n)
+        The model [unit of c].
+    """
+    P = cc.shape[0]
+    nb = -(-n // block)
+    t = np.arange(block, dtype=np.float64)
+    starts = np.arange(nb, dtype=np.float64) * block
+    inner = np.exp(1j * np.outer(w, t))  # (K, block)
+    outer = np.exp(1j * np.outer(starts, w))  # (nb, K)
+    A = cc[:, np.newaxis, :] * outer[np.newaxis]  # (P, nb, K)
+    with _single_thread_blas():
+        model = (A.reshape(P * nb, -1) @ inner).real  # (P nb, block)
+    return np.ascontiguousarray(model.reshape(P, nb * block)[:, :n])
 
 
 def noise_spectra(
@@ -1137,26 +1202,22 @@ def noise_spectra(
     gain = block_response(freqs, block, src_fs)
     cc = harmonics.complex_amplitude * (gain * np.exp(2j * np.pi * freqs * (t_first - t_ref)))[np.newaxis, :]
     nf = _fast_len(n)
-    s = np.arange(nf, dtype=np.float64)
     res = y[:, :nf].astype(np.float64)
-    for kk in range(freqs.size):  # one harmonic at a time: bounded memory
-        ph = (2 * np.pi * freqs[kk] / fs) * s
-        cs, sn = np.cos(ph), np.sin(ph)
-        for p in range(P):
-            res[p] -= cc[p, kk].real * cs - cc[p, kk].imag * sn
-    del ph, cs, sn
+    res -= _harmonic_model(cc, 2 * np.pi * freqs / fs, nf)
     u = np.linspace(-1.0, 1.0, nf)
     V = np.polynomial.legendre.legvander(u, 3)
     good = None if m is None else ~m[:, :nf]
+    whole = [p for p in range(P) if good is None or good[p].all()]
+    if whole:  # every unmasked probe at once
+        res[whole] -= (V @ _legendre_fit(V, res[whole].T)).T
     for p in range(P):
-        if good is None or good[p].all():
-            coef, *_ = np.linalg.lstsq(V, res[p], rcond=None)
-            res[p] -= V @ coef
-        else:
-            g = good[p]
-            coef, *_ = np.linalg.lstsq(V[g], res[p, g], rcond=None)
-            res[p] -= V @ coef
-            res[p, ~g] = 0.0
+        if p in whole:
+            continue
+        assert good is not None
+        g = good[p]
+        coef1, *_ = np.linalg.lstsq(V[g], res[p, g], rcond=None)
+        res[p] -= V @ coef1
+        res[p, ~g] = 0.0
     X = np.asarray(_fft.rfft(res), dtype=np.complex128)
     ex = tuple(float(v) for v in np.atleast_1d(np.asarray(exclude_hz, dtype=np.float64)))
     ratio, off, usable = _bins_near(X, freqs, cc, fs, nf, half_hz=half_width * harmonics.f0_hz, exclude_hz=ex)
@@ -1545,7 +1606,7 @@ def cross_spectral_phase(
         u = np.linspace(-1, 1, n)
         V = np.polynomial.legendre.legvander(u, 3)
         ab = np.stack([xa[:n], xb[:n]], axis=1)
-        coef, *_ = np.linalg.lstsq(V, ab, rcond=None)
+        coef = _legendre_fit(V, ab)
         w = np.hanning(n) if window == "hann" else _tukey(n, 0.1)
         X = _fft.rfft((ab - V @ coef).T * w)
         S = X[0] * np.conj(X[1])

@@ -376,3 +376,31 @@ def test_data_quality_warning_collected_in_analysis():
         tab = dispersion.analyze_recording(rec, harmonics=1, speed_guess_m_s=0.3)
     assert any("masked" in w for w in tab.warnings)
     assert any("L_a is unknown" in w for w in tab.warnings)
+
+
+def test_the_analysis_chain_imports_neither_scipy_nor_dask_nor_pyfftw_interfaces():
+    """pyfftw's package imports scipy.fftpack and dask.array (~0.5 s) through pyfftw.interfaces, which
+    granchute never uses; the chain must not pay for them, and the real subpackage stays importable."""
+    code = """
+import sys
+import numpy as np
+from granchute import dispersion, fft, signal
+assert fft.backend() == "pyfftw"
+rng = np.random.default_rng(0)
+fs, f0, n = 2000.0, 3.1, 40000
+t = np.arange(n) / fs
+y = np.stack([np.cos(2 * np.pi * f0 * t), 0.9 * np.cos(2 * np.pi * f0 * t - 1.0)]) + rng.normal(0, 0.01, (2, n))
+H = signal.extract_harmonics(y, fs, f0, harmonics=3)
+ns = signal.noise_spectra(y, H, fs)
+dispersion.pair_error_factor(ns, 0, 1, 0)
+signal.cross_spectral_phase(y[0], y[1], fs, exclude_hz=[f0, 2 * f0, 3 * f0])
+loaded = sorted(m for m in ("scipy", "dask", "pyfftw.interfaces") if m in sys.modules)
+assert not loaded, loaded
+import pyfftw.interfaces.numpy_fft as nf
+assert np.allclose(nf.rfft(y[0]), np.fft.rfft(y[0]))
+print("ok")
+"""
+    env = {**os.environ, "GRANCHUTE_FFT_BACKEND": ""}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
