@@ -66,7 +66,8 @@ def _import_pyfftw_core() -> Any:
     for wrappers granchute never uses (it needs only ``FFTW``, ``empty_aligned`` and the wisdom
     functions). A placeholder module stands in for ``pyfftw.interfaces`` while pyfftw's package
     runs and is removed at once, so that a later ``import pyfftw.interfaces`` (by anyone) imports
-    the real one. When pyfftw is already imported, it is returned as it is.
+    the real one. When pyfftw is already imported, it is returned as it is; when its package fails
+    with the placeholder (another pyfftw version), it is imported plainly.
 
     Returns
     -------
@@ -90,10 +91,17 @@ def _import_pyfftw_core() -> Any:
         sys.modules[name] = placeholder
     try:
         import pyfftw
+    except ImportError:
+        if placeholder is None:
+            raise
+        pyfftw = None  # a pyfftw whose package needs more of its interfaces: import it plainly
     finally:
         if placeholder is not None and sys.modules.get(name) is placeholder:
             del sys.modules[name]
-    if placeholder is not None and getattr(pyfftw, "interfaces", None) is placeholder:
+    if pyfftw is None:
+        sys.modules.pop("pyfftw", None)
+        import pyfftw
+    elif placeholder is not None and getattr(pyfftw, "interfaces", None) is placeholder:
         delattr(pyfftw, "interfaces")
     return pyfftw
 
