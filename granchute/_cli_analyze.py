@@ -37,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("recordings", nargs="+", metavar="RECORDING", help="recording files (.npz, .csv, .tdms, .mat, .h5)")
     p.add_argument("--la-mm", type=float, help="attenuation length L_a [mm] (else from the file or its material)")
     p.add_argument("--forcing-hz", type=float, help="forcing frequency [Hz] (else from the file, else estimated)")
-    p.add_argument("--harmonics", type=int, default=10, metavar="K", help="harmonics to extract (default 10)")
+    p.add_argument("--harmonics", type=_positive_int, default=10, metavar="K", help="harmonics to extract (default 10)")
     p.add_argument("--probe-x-m", type=float_list, metavar="X1,X2,...", help="probe positions [m]")
     p.add_argument("--dark-counts", type=float_list, metavar="D[,D2,...]", help="dark level, one or one per probe")
     p.add_argument("--fs-hz", type=float, help="sampling rate [Hz] (for files without one)")
@@ -57,10 +57,7 @@ def _fmt(v: Any, spec: str) -> str:
 def run(args: argparse.Namespace) -> int:
     """Analyse every recording and print (or write) the results; returns the exit status."""
     from granchute.dispersion import analyze_file
-    from granchute.errors import RecordingError
 
-    if args.harmonics < 1:
-        raise RecordingError(f"--harmonics {args.harmonics}: give at least 1")
     dark: Any = None
     if args.dark_counts:
         dark = args.dark_counts[0] if len(args.dark_counts) == 1 else args.dark_counts
@@ -124,3 +121,16 @@ def _write_csv(path: str, rows: list[dict[str, Any]]) -> None:
             vals.append("" if v is None else v)
         wr.writerow(vals)
     atomic_write_text(path, buf.getvalue())
+
+
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (a usage error, exit 2, otherwise)."""
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from exc
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} harmonics: give at least 1")
+    return v

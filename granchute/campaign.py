@@ -186,6 +186,17 @@ def load_campaign(source: str | Path | Mapping[str, Any]) -> Campaign:
             raise SceneError(f"{where}: [sweep] {key} = {vals!r} must be a list of numbers") from exc
         if not clean[key] or not all(math.isfinite(v) for v in clean[key]):
             raise SceneError(f"{where}: [sweep] {key} = {vals!r} must be a non-empty list of finite numbers")
+    def finite(obj: Any, path: str) -> None:
+        if isinstance(obj, float) and not math.isfinite(obj):
+            raise SceneError(f"{where}: {path} = {obj!r} is not a finite number")
+        if isinstance(obj, Mapping):
+            for k, v in obj.items():
+                finite(v, f"{path}.{k}")
+        elif isinstance(obj, list):
+            for i, v in enumerate(obj):
+                finite(v, f"{path}[{i}]")
+
+    finite(doc["base"], "base")
     extra = sorted(set(doc) - {"base", "sweep"})
     if extra:
         raise SceneError(f"{where}: unknown top-level tables {extra}; a campaign has [base] and [sweep]")
@@ -254,18 +265,27 @@ def _speed_from(df: pd.DataFrame) -> float | None:
 
 def _theory_speed(spec: RunSpec) -> float | None:
     """The theory's v_phi of the fundamental: the fallback guess for the first run on a flow."""
+    from granchute import scene as scene_mod
     from granchute import theory
 
-    flow = spec.scene.get("flow", {})
     try:
-        st = theory.flow_state(flow.get("material", "glass-beads"), spec.theta_deg, froude=flow.get("froude"),
-                               h_m=None if flow.get("h_mm") is None else float(flow["h_mm"]) * 1e-3,
-                               u_m_s=flow.get("velocity_m_s"), alpha=float(flow.get("alpha", 1.0)),
-                               model=flow.get("model", "viscous"))
+        st = scene_mod.load_scene(spec.scene).flow_state()
         return float(theory.dispersion(st, [spec.frequency_hz]).phase_velocity_m_s[0])
     except GranchuteError as exc:  # a guess only: the run then reports that it had none
         log.debug("no theory speed for run %d: %s", spec.index, exc)
         return None
+
+
+def _check_scenes(specs: list[RunSpec], where: str) -> None:
+    """Validate every run's scene before anything is written (cheap: nothing is simulated)."""
+    from granchute import scene as scene_mod
+
+    for spec in specs:
+        try:
+            scene_mod.load_scene(spec.scene)
+        except SceneError as exc:
+            raise SceneError(f"{where}: run {spec.index} (theta_deg={spec.theta_deg:g}, "
+                             f"frequency_hz={spec.frequency_hz:g}): {exc}") from exc
 
 
 # =============================================================================== store
@@ -430,12 +450,20 @@ def flows_frame(runs: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def thresholds_from_flows(flows: pd.DataFrame) -> list[Threshold]:
-    """Extrapolate each angle's neutral curves to f_c -> 0 (paper figures 12 and 14)."""
+def thresholds_from_flows(flows: pd.DataFrame, runs: pd.DataFrame | None = None) -> list[Threshold]:
+    """Extrapolate each angle's neutral curves to f_c -> 0 (paper figures 12 and 14).
+
+    ``runs`` (the campaign's run tables) gives the number of runs per angle; without it, the
+    number of frequencies with a usable fundamental is counted.
+    """
     out = []
-    for theta, grp in flows.groupby("theta_deg", sort=True):
-        n_runs = int(grp["n_frequencies"].sum()) if "n_frequencies" in grp else None
-        out.append(extrapolate_threshold(float(str(theta)), grp["froude"].to_numpy(float), grp["h_m"].to_numpy(float),
+    for _, grp in flows.groupby("theta_deg", sort=True):
+        th = float(grp["theta_deg"].iloc[0])
+        if runs is not None and not runs.empty:
+            n_runs = int(runs.loc[runs["theta_deg"] == th, "run"].nunique())
+        else:
+            n_runs = int(grp["n_frequencies"].sum())
+        out.append(extrapolate_threshold(th, grp["froude"].to_numpy(float), grp["h_m"].to_numpy(float),
                                          grp["cutoff_frequency_hz"].tolist(), grp["cutoff_frequency_err_hz"].tolist(),
                                          n_runs=n_runs))
     return out
@@ -468,6 +496,8 @@ def run_campaign(campaign: Campaign | str | Path, outdir: str | Path, *, resume:
     camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
     out = Path(outdir)
     specs = camp.runs()
+    if experiment is run_experiment:
+        _check_scenes(specs, str(campaign) if not isinstance(campaign, Campaign) else "campaign")
     _prepare_outdir(out, camp, resume)
     store = RunStore(out)
     done = store.done() if resume else {}
@@ -476,8 +506,9 @@ def run_campaign(campaign: Campaign | str | Path, outdir: str | Path, *, resume:
     chains: dict[tuple[Any, ...], list[RunSpec]] = {}
     for s in specs:
         chains.setdefault(s.flow_key, []).append(s)
+    # at most one run per flow is in flight (runs on a flow are chained), so more workers would idle
     ex: _LocalExecutor | _DaskExecutor = (_DaskExecutor(scheduler, scheduler_timeout_s) if scheduler
-                                          else _LocalExecutor(workers))
+                                          else _LocalExecutor(min(workers or os.cpu_count() or 1, len(chains))))
     from tqdm import tqdm
 
     bar = tqdm(total=len(specs), initial=len(done), disable=not progress, desc="runs", unit="run", leave=False)
@@ -517,7 +548,7 @@ def run_campaign(campaign: Campaign | str | Path, outdir: str | Path, *, resume:
         ex.close()
     runs = pd.concat([results[i] for i in sorted(results)], ignore_index=True) if results else pd.DataFrame()
     flows = flows_frame(runs)
-    thresholds = thresholds_from_flows(flows) if not flows.empty else []
+    thresholds = thresholds_from_flows(flows, runs) if not flows.empty else []
     with atomic_path(out / "flows.csv") as tmp:
         flows.to_csv(tmp, index=False)
     from granchute.threshold import thresholds_frame

@@ -36,6 +36,10 @@ class Command:
 COMMANDS: list[Command] = []
 
 
+class UsageError(Exception):
+    """A combination of command-line arguments that argparse cannot check; exit status 2."""
+
+
 # ----------------------------------------------------------------------------- helpers
 def float_list(text: str) -> list[float]:
     """Parse ``"1,2.5,3"`` into floats (argparse type)."""
@@ -61,9 +65,7 @@ def _run_theory(args: argparse.Namespace) -> int:
 
     mat = get_material(args.material)
     if args.velocity_m_s is not None and args.h_mm is None:
-        from granchute.errors import PhysicsDomainError
-
-        raise PhysicsDomainError("--velocity-m-s needs --h-mm (a measured base state)")
+        raise UsageError("--velocity-m-s needs --h-mm (a measured base state)")
     state = theory.flow_state(
         mat, args.theta_deg, froude=args.froude,
         h_m=None if args.h_mm is None else args.h_mm * 1e-3,
@@ -72,7 +74,8 @@ def _run_theory(args: argparse.Namespace) -> int:
     freqs = np.asarray(args.frequencies_hz if args.frequencies_hz else np.arange(1, 41) * 0.5)
     curve = theory.dispersion(state, freqs)
     fc = theory.cutoff_frequency_hz(state)
-    Fc = theory.critical_froude(alpha=args.alpha, gamma=mat.gamma, theta_deg=args.theta_deg)
+    Fc = theory.critical_froude(alpha=args.alpha, gamma=mat.gamma, theta_deg=args.theta_deg,
+                                convention=args.convention)
     hc = theory.critical_thickness_m(mat, args.theta_deg, alpha=args.alpha, convention=args.convention)
     out = {
         "material": mat.name,
@@ -94,7 +97,7 @@ def _run_theory(args: argparse.Namespace) -> int:
         "cutoff_frequency_hz": fc,
         "kinematic_wave_speed_m_s": state.kinematic_wave_speed_m_s,
         "gravity_wave_speed_m_s": state.gravity_wave_speed_m_s,
-        "sigma_max_per_m": theory.sigma_max_dimless(state.coeffs, state.froude, state.alpha) / state.h_m,
+        "inviscid_sigma_max_per_m": theory.sigma_max_dimless(state.coeffs, state.froude, state.alpha) / state.h_m,
         "dispersion": curve.to_dict(),
     }
     if args.json:
@@ -243,7 +246,8 @@ def _run_plan(args: argparse.Namespace) -> int:
     if args.json:
         print_json(plan.to_dict())
         return 0
-    print(f"granchute plan: {plan.material} at {plan.theta_deg:g} deg, target F_c error {plan.target_froude_err:g}")
+    name = plan.material if isinstance(plan.material, str) else plan.material.get("name", "custom")
+    print(f"granchute plan: {name} at {plan.theta_deg:g} deg, target F_c error {plan.target_froude_err:g}")
     print(f"  flows (F)        {', '.join(f'{F:g}' for F in plan.froude)}")
     print(f"  thickness [mm]   {', '.join(f'{h * 1e3:.2f}' for h in plan.h_m)}")
     print(f"  frequencies [Hz] {', '.join(f'{f:g}' for f in plan.frequency_hz)}")
@@ -323,6 +327,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         return int(args._run(args))
+    except UsageError as exc:
+        parser.print_usage(sys.stderr)
+        print(f"granchute {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("granchute: interrupted", file=sys.stderr)
         return 130

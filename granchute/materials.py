@@ -17,7 +17,6 @@ F = u / sqrt(g h cos theta) (eq. 4.5), whatever the velocity-law convention.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -332,8 +331,9 @@ def material_from_mapping(table: Mapping[str, Any]) -> Material:
 
 def material_from_toml(path: str | Path, table: str = "material") -> Material:
     """Read a user material from table ``table`` of a TOML file (dotted names allowed, e.g. ``flow.material``)."""
-    with open(path, "rb") as fh:
-        doc: Any = tomllib.load(fh)
+    from granchute._fileio import load_toml
+
+    doc: Any = load_toml(path, what="material")
     for part in table.split("."):
         if part not in doc:
             raise PhysicsDomainError(f"{path}: no [{table}] table")

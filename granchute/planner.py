@@ -39,7 +39,7 @@ import pandas as pd
 
 from granchute import theory
 from granchute.errors import PhysicsDomainError
-from granchute.materials import Material, get_material
+from granchute.materials import MATERIALS, Material, get_material
 
 __all__ = ["Plan", "design_campaign", "plan_experiment"]
 
@@ -53,8 +53,8 @@ class Plan:
 
     Attributes
     ----------
-    material : str
-        Material name.
+    material : str or dict
+        Material name, or the table of a user material (:meth:`granchute.materials.Material.to_dict`).
     theta_deg : float
         Inclination [deg].
     froude : list of float
@@ -88,7 +88,7 @@ class Plan:
         How sure the planner is and why.
     """
 
-    material: str
+    material: str | dict[str, Any]
     theta_deg: float
     froude: list[float]
     h_m: list[float]
@@ -124,11 +124,16 @@ class Plan:
         def val(v: Any) -> str:
             if isinstance(v, str):
                 return f'"{v}"'
+            if isinstance(v, bool):
+                return "true" if v else "false"
             if isinstance(v, list):
                 return "[" + ", ".join(val(x) for x in v) + "]"
+            if isinstance(v, dict):
+                return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items() if x is not None) + " }"
             return repr(float(v)) if isinstance(v, float) else repr(v)
 
-        lines = [f"# granchute plan: {self.material} at {self.theta_deg:g} deg, target F_c error "
+        name = self.material if isinstance(self.material, str) else self.material.get("name", "custom")
+        lines = [f"# granchute plan: {name} at {self.theta_deg:g} deg, target F_c error "
                  f"{self.target_froude_err:g} (predicted {self.predicted_froude_err:.3g})", "[base]"]
         for tab, content in doc["base"].items():
             lines.append(f"{tab} = {{ " + ", ".join(f"{k} = {val(v)}" for k, v in content.items()) + " }")
@@ -235,7 +240,9 @@ def plan_experiment(material: Material | str, theta_deg: float, *, target_froude
     if not (math.isfinite(target_froude_err) and target_froude_err > 0):
         raise PhysicsDomainError(f"target_froude_err={target_froude_err!r} must be a positive 1-sigma precision")
     design = design_campaign(mat, theta_deg, alpha=alpha)
-    draft = Plan(material=mat.name, theta_deg=float(theta_deg), froude=design["froude"], h_m=design["h_m"],
+    registered = MATERIALS.get(mat.name) == mat
+    draft = Plan(material=mat.name if registered else mat.to_dict(), theta_deg=float(theta_deg),
+                 froude=design["froude"], h_m=design["h_m"],
                  velocity_m_s=design["velocity_m_s"], frequency_hz=design["frequency_hz"],
                  probe_x_m=design["probe_x_m"], amplitude_mm=design["amplitude_mm"], duration_s=0.0,
                  settling_s=settling_s, litres_per_run=[], total_litres=0.0, target_froude_err=target_froude_err,

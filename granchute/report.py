@@ -52,7 +52,7 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
         raise CampaignError(f"{out}: no finished runs; run or resume the campaign first")
     runs = pd.concat([runs_map[i] for i in sorted(runs_map)], ignore_index=True)
     flows = flows_frame(runs)
-    thresholds = thresholds_from_flows(flows)
+    thresholds = thresholds_from_flows(flows, runs)
     flow_base = spec["base"].get("flow", {})
     mat = get_material(flow_base.get("material", "glass-beads"))
     alpha = float(flow_base.get("alpha", 1.0))

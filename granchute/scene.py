@@ -195,6 +195,10 @@ class Scene:
         _validate(out)
         return out
 
+    def flow_state(self) -> Any:
+        """The theory's base state of this scene (:class:`granchute.theory.FlowState`)."""
+        return _flow_state(self)
+
     def to_dict(self) -> dict[str, Any]:
         """The scene as TOML-shaped tables (SI units converted back to the file's keys)."""
         flow: dict[str, Any] = {"material": self.material.to_dict(), "theta_deg": self.theta_deg,
@@ -218,6 +222,12 @@ class Scene:
             record["flow_fs_hz"] = self.flow_fs_hz
         return {"flow": flow, "forcing": forcing, "probes": {"x_m": list(self.probe_x_m)}, "record": record,
                 "detector": dict(self.detector)}
+
+
+def _flag(table: str, key: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise SceneError(f"[{table}] {key} = {value!r} must be true or false (a TOML boolean, not a string)")
+    return value
 
 
 def _num(table: str, key: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
@@ -337,7 +347,7 @@ def load_scene(source: str | Path | Mapping[str, Any]) -> Scene:
         alpha=_num("flow", "alpha", flow.get("alpha", 1.0)),
         solver=flow.get("solver", "auto"),
         dx_m=_num("flow", "dx_mm", flow["dx_mm"], positive=True) * 1e-3 if "dx_mm" in flow else None,
-        static_branch=bool(flow.get("static_branch", True)),
+        static_branch=_flag("flow", "static_branch", flow.get("static_branch", True)),
         frequency_hz=(_num("forcing", "frequency_hz", frc["frequency_hz"], positive=True)
                       if "frequency_hz" in frc else None),
         amplitude_m=_num("forcing", "amplitude_mm", frc.get("amplitude_mm", 0.0), nonneg=True) * 1e-3,

@@ -173,10 +173,12 @@ def gravity_wave_speeds(froude: ArrayLike, alpha: float = 1.0) -> tuple[FloatArr
     return al + root, al - root
 
 
-def critical_froude(*, alpha: float = 1.0, gamma: float = 0.0, theta_deg: float = 0.0) -> float:
+def critical_froude(*, alpha: float = 1.0, gamma: float = 0.0, theta_deg: float = 0.0,
+                    convention: VelocityConvention = "paper") -> float:
     """Critical Froude number F_c of the Pouliquen law, in closed form (eq. 4.13 with 4.20).
 
-    Solves c0~ = 5/2 + G/F = alpha + sqrt(alpha(alpha - 1) + 1/F^2), G = gamma/sqrt(cos theta).
+    Solves c0~ = 5/2 + G/F = alpha + sqrt(alpha(alpha - 1) + 1/F^2), G = gamma/sqrt(cos theta) in the
+    paper's velocity-law convention and G = gamma in Gray & Edwards' (eq. 4.19-4.20).
     With alpha = 1 this is F_c = (2/3)(1 - G) (eq. 4.21); F_c = 2/3 for glass beads. Returns 0.0
     when the flow is unstable at every F > 0 (G >= 1).
 
@@ -184,7 +186,9 @@ def critical_froude(*, alpha: float = 1.0, gamma: float = 0.0, theta_deg: float 
     + (5/2 - alpha)^2 - alpha (alpha - 1) = 0; the root with 5/2 - alpha + G s >= 0 is kept.
     """
     al = _check_alpha(alpha)
-    G = gamma / math.sqrt(math.cos(math.radians(theta_deg)))
+    if convention not in ("paper", "gray-edwards"):
+        raise PhysicsDomainError(f"convention={convention!r} is not 'paper' or 'gray-edwards'")
+    G = gamma / math.sqrt(math.cos(math.radians(theta_deg))) if convention == "paper" else gamma
     p = 2.5 - al
     A, B, C = G * G - 1.0, 2.0 * p * G, p * p - al * (al - 1.0)
     if C <= 0:
@@ -303,7 +307,7 @@ def critical_thickness_m(material: Material | str, theta_deg: float, *, alpha: f
     29 deg and 5.64 mm at 26 deg. Returns ``None`` where every flowing layer is unstable (F_c = 0).
     """
     mat = get_material(material)
-    Fc = critical_froude(alpha=alpha, gamma=mat.gamma, theta_deg=theta_deg)
+    Fc = critical_froude(alpha=alpha, gamma=mat.gamma, theta_deg=theta_deg, convention=convention)
     if Fc <= 0:
         return None
     return float(mat.thickness_from_froude_m(Fc, theta_deg, convention=convention))
@@ -902,7 +906,7 @@ def stability_diagram(material: Material | str, theta_deg: ArrayLike, *, alpha: 
     """
     mat = get_material(material)
     th = np.atleast_1d(np.asarray(theta_deg, dtype=np.float64))
-    Fc = [critical_froude(alpha=alpha, gamma=mat.gamma, theta_deg=float(t)) for t in th]
+    Fc = [critical_froude(alpha=alpha, gamma=mat.gamma, theta_deg=float(t), convention=convention) for t in th]
     hc = [critical_thickness_m(mat, float(t), alpha=alpha, convention=convention) for t in th]
     return pd.DataFrame({"theta_deg": th, "critical_froude": Fc,
                          "critical_thickness_m": [np.nan if h is None else h for h in hc]})

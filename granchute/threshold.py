@@ -161,6 +161,8 @@ def cutoff_frequency(frequency_hz: ArrayLike, sigma_per_m: ArrayLike, sigma_err_
         return Cutoff(None, None, method, n, reason=why)
     i = int(down[-1])  # last downward crossing: noise near zero at low f is not the cutoff
     f_lo, f_hi = f[i], f[i + 1]
+    if method not in ("local-quadratic", "linear"):
+        raise ThresholdError(f"method={method!r} is not 'local-quadratic' or 'linear'")
     if method == "linear" or n < 3:
         t = s[i] / (s[i] - s[i + 1])
         fc = f_lo + t * (f_hi - f_lo)
@@ -208,7 +210,7 @@ class NeutralFit:
     coefficients : ndarray
         (a, c) or (a, b, c); units of y, y/Hz, y/Hz^2.
     covariance : ndarray
-        Their covariance (Birge-inflated when chi^2/dof > 1).
+        Their covariance (Birge-inflated when chi^2 is improbably large, p < 0.01).
     intercept, intercept_err : float
         a and its 1-sigma error: the extrapolated threshold (h_c [m] or F_c).
     chi2 : float
@@ -395,12 +397,16 @@ def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike,
     ef = (None if cutoff_err_hz is None else
           np.array([np.nan if v is None else v for v in np.asarray(cutoff_err_hz, dtype=object)], dtype=np.float64))
     ok = np.isfinite(fc) & np.isfinite(F) & np.isfinite(h)
-    if ef is not None:
-        ok &= np.isfinite(ef)
     warnings = []
     if np.count_nonzero(~ok):
         warnings.append(f"{np.count_nonzero(~ok)} of {F.size} flows have no measured cutoff (stable, or cutoff "
                         f"outside the frequency range) and are left out of the fits")
+    if ef is not None:
+        no_err = ok & ~np.isfinite(ef)
+        if np.any(no_err):
+            warnings.append(f"flows at F = {', '.join(f'{v:g}' for v in F[no_err])} have a cutoff but no "
+                            f"determined error (flat sigma(f) at the crossing) and are left out of the fits")
+        ok &= np.isfinite(ef)
     fits: dict[str, NeutralFit] = {}
     for name, yv in (("froude", F), ("thickness", h)):
         for form in NEUTRAL_FORMS:
@@ -418,7 +424,7 @@ def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike,
         stat = fit.intercept_err if math.isfinite(fit.intercept_err) else None
         nxt = fits.get(f"{name}_even-quartic")
         sys = None
-        if nxt is not None:
+        if nxt is not None and nxt.dof >= 1:
             # the change when the next even term enters; it carries the quartic fit's extra noise too
             # (var(a4 - a2) = var(a4) - var(a2) for nested fits), so the total error is at most that of
             # the more flexible fit plus the truncation: conservative, never optimistic
