@@ -127,6 +127,7 @@ def test_dead_scheduler_gives_a_clear_error_fast(tmp_path):
 
 def test_cli_refuses_existing_outdir(tmp_path):
     (tmp_path / "camp.toml").write_text("[base]\nflow = { material = 'glass-beads' }\nprobes = { x_m = [0.1, 0.2] }\n"
+                                        "forcing = { amplitude_mm = 0.02 }\n"
                                         "record = { duration_s = 1.0, fs_hz = 100000 }\n[sweep]\ntheta_deg = [29.0]\n"
                                         "froude = [1.0]\nfrequency_hz = [2.0]\n")
     (tmp_path / "o" / "runs").mkdir(parents=True)
