@@ -18,16 +18,19 @@ _CSV_COLUMNS = ("recording", "harmonic", "frequency_hz", "probe_indices", "metho
                 "cycle_margin", "cycles", "delta_phase_rad", "chi2")
 
 
-def _block(text: str) -> int | str:
-    if text == "auto":
-        return "auto"
+def _positive_int(text: str, flag: str = "--harmonics") -> int:
+    """argparse type: an integer >= 1 (a usage error, exit 2, otherwise)."""
     try:
         v = int(text)
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"--block {text!r}: give a positive integer or 'auto'") from exc
+        raise argparse.ArgumentTypeError(f"{flag} {text!r}: give a positive integer") from exc
     if v < 1:
-        raise argparse.ArgumentTypeError(f"--block {v}: give a positive integer or 'auto'")
+        raise argparse.ArgumentTypeError(f"{flag} {v}: give a positive integer")
     return v
+
+
+def _block(text: str) -> int | str:
+    return "auto" if text == "auto" else _positive_int(text, "--block")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -121,16 +124,3 @@ def _write_csv(path: str, rows: list[dict[str, Any]]) -> None:
             vals.append("" if v is None else v)
         wr.writerow(vals)
     atomic_write_text(path, buf.getvalue())
-
-
-def _positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (a usage error, exit 2, otherwise)."""
-    import argparse
-
-    try:
-        v = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from exc
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{v} harmonics: give at least 1")
-    return v
