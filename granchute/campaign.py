@@ -431,18 +431,22 @@ def _prepare_outdir(outdir: Path, campaign: Campaign, resume: bool) -> None:
         atomic_write_text(spec_path, json.dumps(campaign.to_dict(), indent=2))
 
 
+def fundamental_rows(runs: pd.DataFrame) -> pd.DataFrame:
+    """One row per run: the fundamental's multi-probe fit, or its first probe pair where no fit exists."""
+    fund = runs[runs["harmonic"] == 1]
+    rank = (fund["method"] != "fit").astype(int)  # fits first
+    return (fund.assign(_rank=rank).sort_values(["run", "_rank"], kind="stable").drop_duplicates("run")
+            .drop(columns="_rank"))
+
+
 def flows_frame(runs: pd.DataFrame) -> pd.DataFrame:
     """Cutoff frequency of each flow from its runs' sigma(f) (fundamental, multi-probe fit first)."""
     rows = []
     if runs.empty:
         return pd.DataFrame(columns=["theta_deg", "froude", "h_m", "cutoff_frequency_hz", "cutoff_frequency_err_hz"])
-    fund = runs[(runs["harmonic"] == 1)]
     key_cols = ["theta_deg", "sweep_froude", "sweep_h_mm"]
-    for key, grp in fund.groupby(key_cols, dropna=False, sort=True):
-        sel = grp[grp["method"] == "fit"]
-        if sel.empty:
-            sel = grp[grp["method"] == "pair"]
-        sel = sel.sort_values("frequency_hz").drop_duplicates("run")
+    for key, grp in fundamental_rows(runs).groupby(key_cols, dropna=False, sort=True):
+        sel = grp.sort_values("frequency_hz")
         c = cutoff_frequency(sel["frequency_hz"].to_numpy(float), pd.to_numeric(sel["sigma_per_m"]).to_numpy(float),
                              pd.to_numeric(sel["sigma_err_per_m"]).to_numpy(float))
         rows.append({"theta_deg": key[0], "froude": float(grp["froude"].iloc[0]), "h_m": float(grp["h_m"].iloc[0]),

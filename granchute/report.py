@@ -38,7 +38,7 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
     Returns the paths written.
     """
     from granchute import plots, theory
-    from granchute.campaign import RunStore, flows_frame, thresholds_from_flows
+    from granchute.campaign import RunStore, flows_frame, fundamental_rows, thresholds_from_flows
     from granchute.materials import get_material
     from granchute.threshold import thresholds_frame
 
@@ -59,9 +59,7 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
     model = flow_base.get("model", "viscous")
     written: list[Path] = []
     figs.mkdir(parents=True, exist_ok=True)
-    fund = runs[(runs["harmonic"] == 1) & (runs["method"] == "fit")]
-    if fund.empty:
-        fund = runs[(runs["harmonic"] == 1) & (runs["method"] == "pair")]
+    fund = fundamental_rows(runs)
     fgrid = np.linspace(0.25, max(float(fund["frequency_hz"].max()) * 1.1, 1.0), 120)  # the forcing range
 
     for th in thresholds:

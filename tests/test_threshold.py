@@ -52,12 +52,12 @@ def test_no_cutoff_when_stable_or_beyond_the_range():
     assert c.frequency_hz is None
 
 
-# The even form F = a + b f_c^2 is exact only as f_c -> 0; over these ranges its own bias is 0.001 for
-# alpha = 1 and 0.007 for alpha = 5/4 (far from threshold): well inside the campaign's 0.015 and 0.02.
-# The thickness fits' biases are 0.2% and 0.8%.
-@pytest.mark.parametrize("theta,alpha,tol", [(29.0, 1.0, 0.004), (26.0, 1.0, 0.004), (24.0, 1.0, 0.004),
-                                             (29.0, 1.25, 0.01)])
-def test_even_fit_of_exact_neutral_curve_recovers_threshold(theta, alpha, tol):
+# The even form F = a + b f_c^2 is exact only as f_c -> 0; over these ranges its own bias is 0.0011 for
+# alpha = 1 and 0.0073 for alpha = 5/4 (far from threshold): well inside the campaign's 0.015 and 0.02.
+# The thickness fits' biases are 0.16% and 0.8%. The tolerances sit just above those biases.
+@pytest.mark.parametrize("theta,alpha,tol,tol_h", [(29.0, 1.0, 0.0015, 0.003), (26.0, 1.0, 0.0015, 0.003),
+                                                   (24.0, 1.0, 0.0015, 0.003), (29.0, 1.25, 0.009, 0.01)])
+def test_even_fit_of_exact_neutral_curve_recovers_threshold(theta, alpha, tol, tol_h):
     Fs = FROUDES if alpha == 1.0 else FROUDES + 0.2
     fc = np.array([_truth(F, theta, alpha)[2] for F in Fs])
     h = np.array([_truth(F, theta, alpha)[0].h_m for F in Fs])
@@ -65,7 +65,7 @@ def test_even_fit_of_exact_neutral_curve_recovers_threshold(theta, alpha, tol):
     Fc_true = T.critical_froude(alpha=alpha)
     hc_true = T.critical_thickness_m(GLASS_BEADS, theta, alpha=alpha)
     assert thr.critical_froude == pytest.approx(Fc_true, abs=tol)
-    assert thr.critical_thickness_m == pytest.approx(hc_true, rel=2 * tol)
+    assert thr.critical_thickness_m == pytest.approx(hc_true, rel=tol_h)
     assert set(thr.fits) == {f"{y}_{form}" for y in ("froude", "thickness")
                              for form in ("even", "quadratic", "even-quartic")}
     assert thr.n_flows == thr.n_with_cutoff == 5
