@@ -2,6 +2,8 @@
 
 Every function takes plain arrays or DataFrames (the tables granchute writes) and returns a
 ``matplotlib.figure.Figure`` made without pyplot, so nothing global changes and any backend works.
+matplotlib itself is imported on the first figure, not with this module (its first import writes a
+font cache).
 Theory curves are handed in by the caller; this module imports no part of the chain.
 """
 
@@ -9,12 +11,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:  # matplotlib is imported on first use: importing it writes its font cache
+    from matplotlib.figure import Figure
 
 __all__ = [
     "plot_amplitude_vs_x",
@@ -45,6 +49,8 @@ def save_figure(fig: Figure, path: str | Path, *, pdf: bool = False, dpi: int = 
 
 
 def _fig(ncols: int = 1, nrows: int = 1, *, size: tuple[float, float] = (6.0, 4.0)) -> tuple[Figure, Any]:
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(size[0] * ncols, size[1] * nrows), layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False)
     return fig, axes

@@ -1,6 +1,7 @@
 """Import direction of DESIGN.md: the analysis side never imports the simulator, and import has no side effects."""
 
 import ast
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -78,8 +79,14 @@ def test_analysis_modules_never_load_the_simulator(module):
 
 
 def test_import_has_no_side_effects(tmp_path):
-    code = ("import logging, granchute, granchute.theory, granchute.recording; "
+    modules = sorted({f"granchute.{p.relative_to(PKG).with_suffix('').as_posix().replace('/', '.')}"
+                      for p in PKG.rglob("*.py") if p.name not in ("__init__.py", "__main__.py")}
+                     | {"granchute", "granchute.chute", "granchute.recording"})
+    code = ("import importlib, logging, os, sys; "
+            f"[importlib.import_module(m) for m in {modules!r}]; "
             "assert not logging.getLogger().handlers, 'logging configured at import'")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    env = {**os.environ, "HOME": str(tmp_path), "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                       env=env)
     assert p.returncode == 0, p.stderr
-    assert list(tmp_path.iterdir()) == []
+    assert list(tmp_path.iterdir()) == []  # no file written, no FFTW wisdom cached, at import
