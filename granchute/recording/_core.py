@@ -12,6 +12,7 @@ import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -35,6 +36,20 @@ METADATA_KEYS: tuple[str, ...] = (
 
 _SCALAR_FLOAT_KEYS = ("la_m", "forcing_hz", "volts_per_count", "adc_min_counts", "adc_max_counts",
                       "theta_deg", "h_m", "t0_s")
+
+
+def existing_file(path: str | Path) -> tuple[Path, str]:
+    """``path`` as a Path and as the string messages name it by, after checking that the file exists.
+
+    Raises
+    ------
+    RecordingError
+        When there is no such file: every reader starts with this.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"{p}: no such recording file")
+    return p, str(p)
 
 
 def _check_scalar(name: str, value: Any, source: str) -> float | None:

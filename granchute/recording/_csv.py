@@ -42,6 +42,7 @@ from granchute.recording._core import (
     PER_PROBE_KEYS,
     Recording,
     RecordingHeader,
+    existing_file,
     flat_metadata,
     recording_from_arrays,
 )
@@ -360,10 +361,7 @@ def _write_blocks(inten: NDArray[Any], block: int) -> Iterator[tuple[int, NDArra
 
 def _prepare(path: str | Path, overrides: dict[str, Any]) -> tuple[Path, str, dict[str, Any], list[str], int, bool,
                                                                      np.dtype[Any] | None]:
-    path = Path(path)
-    src = str(path)
-    if not path.is_file():
-        raise RecordingError(f"{src}: no such recording file")
+    path, src = existing_file(path)
     meta, columns, skip = _read_preamble(path, src)
     has_t, _probes = _columns(columns, src)
     dtype = _dtype_of(meta, src)

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from granchute._fileio import atomic_path
 from granchute.errors import RecordingError, require
-from granchute.recording._core import Recording, RecordingHeader, flat_metadata, recording_from_arrays
+from granchute.recording._core import Recording, RecordingHeader, existing_file, flat_metadata, recording_from_arrays
 
 __all__ = ["iter_h5_chunks", "read_h5", "read_h5_header", "write_h5"]
 
@@ -70,8 +70,7 @@ def _attr(v: Any) -> Any:
 
 def _open(path: Path, src: str) -> Any:
     h5py = _h5py("reading HDF5 recordings")
-    if not path.is_file():
-        raise RecordingError(f"{src}: no such recording file")
+    existing_file(path)
     try:
         return h5py.File(path, "r")
     except OSError as exc:

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from granchute._fileio import atomic_path
 from granchute.errors import RecordingError, require
-from granchute.recording._core import Recording, RecordingHeader, flat_metadata, recording_from_arrays
+from granchute.recording._core import Recording, RecordingHeader, existing_file, flat_metadata, recording_from_arrays
 
 __all__ = ["iter_mat_chunks", "read_mat", "read_mat_header", "write_mat"]
 
@@ -181,10 +181,7 @@ def _load_v5(path: Path, src: str) -> dict[str, Any]:
 
 def read_mat(path: str | Path, **overrides: Any) -> Recording:
     """Read a MATLAB recording (v5 through scipy.io, v7.3 through h5py). Keyword arguments override metadata."""
-    path = Path(path)
-    src = str(path)
-    if not path.is_file():
-        raise RecordingError(f"{src}: no such recording file")
+    path, src = existing_file(path)
     if _is_v73(path):
         with _open_v73(path, src) as f:
             data = _v73_meta(f, src)
@@ -196,10 +193,7 @@ def read_mat(path: str | Path, **overrides: Any) -> Recording:
 
 def read_mat_header(path: str | Path, **overrides: Any) -> RecordingHeader:
     """Metadata, shape and dtype of a MAT recording (a v5 file is loaded whole to find them)."""
-    path = Path(path)
-    src = str(path)
-    if not path.is_file():
-        raise RecordingError(f"{src}: no such recording file")
+    path, src = existing_file(path)
     if _is_v73(path):
         with _open_v73(path, src) as f:
             data = _v73_meta(f, src)

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from granchute._fileio import atomic_path
 from granchute.errors import RecordingError
-from granchute.recording._core import Recording, RecordingHeader, flat_metadata, recording_from_arrays
+from granchute.recording._core import Recording, RecordingHeader, existing_file, flat_metadata, recording_from_arrays
 
 __all__ = ["iter_npz_chunks", "read_npz", "read_npz_header", "write_npz"]
 
@@ -62,9 +62,7 @@ def write_npz(rec: Recording, path: str | Path, *, compress: bool = False) -> Pa
 
 
 def _open_zip(path: Path) -> zipfile.ZipFile:
-    src = str(path)
-    if not path.is_file():
-        raise RecordingError(f"{src}: no such recording file")
+    path, src = existing_file(path)
     try:
         return zipfile.ZipFile(path)
     except (*_BROKEN, ValueError) as exc:

@@ -23,7 +23,14 @@ from numpy.typing import NDArray
 
 from granchute._fileio import atomic_path
 from granchute.errors import RecordingError, require
-from granchute.recording._core import PER_PROBE_KEYS, Recording, RecordingHeader, flat_metadata, recording_from_arrays
+from granchute.recording._core import (
+    PER_PROBE_KEYS,
+    Recording,
+    RecordingHeader,
+    existing_file,
+    flat_metadata,
+    recording_from_arrays,
+)
 
 __all__ = ["iter_tdms_chunks", "read_tdms", "read_tdms_header", "write_tdms"]
 
@@ -188,10 +195,7 @@ def read_tdms(path: str | Path, *, group: str | None = None, **overrides: Any) -
         Recording fields that replace the file's values (``fs_hz``, ``probe_x_m``, ...).
     """
     tdms = _nptdms("reading TDMS recordings")
-    path = Path(path)
-    src = str(path)
-    if not path.is_file():
-        raise RecordingError(f"{src}: no such recording file")
+    path, src = existing_file(path)
     try:
         f = tdms.TdmsFile.read(str(path))
     except Exception as exc:  # npTDMS raises ValueError, KeyError, struct.error, EOFError on bad files
@@ -214,10 +218,7 @@ def read_tdms(path: str | Path, *, group: str | None = None, **overrides: Any) -
 def read_tdms_header(path: str | Path, *, group: str | None = None, **overrides: Any) -> RecordingHeader:
     """Metadata, shape and dtype of a TDMS recording, from its metadata only."""
     tdms = _nptdms("reading TDMS recordings")
-    path = Path(path)
-    src = str(path)
-    if not path.is_file():
-        raise RecordingError(f"{src}: no such recording file")
+    path, src = existing_file(path)
     try:
         f = tdms.TdmsFile.read_metadata(str(path))
     except Exception as exc:
