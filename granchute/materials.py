@@ -78,6 +78,10 @@ class Material:
     kappa : float
         Exponent of the interpolation between the static and dynamic branches for Fr < beta
         (Pouliquen & Forterre 2002).
+    fr_min : float or None
+        Smallest Froude number u/sqrt(g h) of a steady flow, where the nonlinear solver's flowing
+        branch ends when it lies above beta - gamma (the velocity law at h_stop). ``None``: the
+        branch ends at beta - gamma (or at u = 0 when that is negative).
     """
 
     name: str
@@ -90,6 +94,7 @@ class Material:
     la_over_d: float
     delta3_deg: float | None = None
     kappa: float = 1.0e-3
+    fr_min: float | None = None
 
     def __post_init__(self) -> None:
         for f in ("d_m", "L_over_d", "beta", "la_over_d"):
@@ -103,6 +108,8 @@ class Material:
             )
         if not (math.isfinite(self.gamma) and self.gamma >= 0):
             raise PhysicsDomainError(f"material {self.name!r}: gamma={self.gamma!r} must be >= 0")
+        if self.fr_min is not None and not (math.isfinite(self.fr_min) and 0.0 <= self.fr_min < 10.0):
+            raise PhysicsDomainError(f"material {self.name!r}: fr_min={self.fr_min!r} must lie in [0, 10)")
         if self.delta3_deg is not None and not (self.delta1_deg < self.delta3_deg < self.delta2_deg):
             raise PhysicsDomainError(
                 f"material {self.name!r}: delta3_deg={self.delta3_deg} must lie in "
@@ -276,12 +283,21 @@ their interpolation exponent.
 SAND = Material(
     name="sand", d_m=0.8e-3, L_over_d=2.03, delta1_deg=27.0, delta2_deg=43.4,
     beta=0.65, gamma=0.77, la_over_d=1.82, delta3_deg=28.8,
+    fr_min=round(0.25 * math.sqrt(math.cos(math.radians(35.0))), 4),
 )
 """Sand, d = 0.8 mm (Forterre & Pouliquen 2003, figures 3-4 and eq. 6.1).
 
+``fr_min = 0.2263``: the slowest steady flow of this sand, F_min = u/sqrt(g h cos theta) ~ 0.25 at
+35 deg ("the smallest Froude number F_min ~ 0.25 that can be achieved in the experiment", §6.1; the
+thinnest flow of figure 16 is 3.3 mm, and the velocity law gives 3.20 mm at F = 0.25), written in the
+friction law's u/sqrt(g h): 0.25 sqrt(cos 35 deg). The solver's flowing branch ends there, well above
+the velocity law's own end at u = 0 (h = gamma h_stop/beta): a slower sand layer decelerates and stops.
+The paper gives F_min at 35 deg only; the same u/sqrt(g h) is used at every angle.
+
 ``delta3_deg = 28.8``: no measurement exists for this sand; it is an assumption, the beads' offset
-scaled by the friction range, delta3 = delta1 + 0.11 (delta2 - delta1). The static branch joins the
-flowing law at u = 0 (h = gamma h_stop / beta) for sand: see :mod:`granchute.chute.friction`.
+scaled by the friction range, delta3 = delta1 + 0.11 (delta2 - delta1). At 32-36 deg its
+mu_start(h) lies below the flowing law's end value, which then sets the static threshold (a layer at
+rest starts above the thinnest steady flow): see :mod:`granchute.chute.friction`.
 """
 
 MATERIALS: dict[str, Material] = {m.name: m for m in (GLASS_BEADS, SAND)}

@@ -50,8 +50,9 @@ from numpy.typing import NDArray
 
 from granchute._fileio import load_toml
 from granchute.chute import forcing as fz
+from granchute.chute.friction import FrictionLaw
 from granchute.chute.linear import propagate, transfer
-from granchute.errors import GranchuteError, SceneError
+from granchute.errors import GranchuteError, PhysicsDomainError, SceneError
 from granchute.materials import Material, get_material
 
 __all__ = [
@@ -549,6 +550,11 @@ def plan(scene: Scene) -> Plan:
         grid = GridPlan(n_cells=math.ceil(length / dx), length_m=length, dx_m=length / math.ceil(length / dx),
                         sponge_length_m=sponge, ramp_s=ramp_s)
         stages = ("forcing", f"finite-volume solver ({grid.n_cells} cells, probes only)", "detector")
+        try:
+            FrictionLaw.from_material(scene.material, static=scene.static_branch).check_base_flow(
+                state.h_m, state.u_m_s, state.theta_deg, material_name=scene.material.name)
+        except PhysicsDomainError as exc:
+            raise SceneError(f"[flow] {exc}") from exc
     return Plan(scene=scene, state=state, inlet=inlet, path=path, reason=reason, stages=stages, flow_fs_hz=flow_fs,
                 t0_s=t0, n_flow_samples=n_samples, grid=grid, growth_bound_m=bound, sigma_max_per_m=sigma_max)
 

@@ -169,3 +169,16 @@ def test_minimal_scene_runs_nonlinear_end_to_end():
     truth = rec.truth()
     assert truth["flow_path"] == "nonlinear"
     assert "finite-volume" in truth["flow_path_reason"]
+
+
+def test_a_nonlinear_scene_slower_than_the_slowest_steady_flow_is_refused_at_plan_time():
+    """Sand does not flow steadily below F_min ~ 0.25 (§6.1): the solver's static branch would stop it."""
+    doc = {"flow": {"material": "sand", "theta_deg": 35.0, "froude": 0.2, "solver": "nonlinear"},
+           "forcing": {"frequency_hz": 5.0, "amplitude_mm": 0.01, "waveform": "sine"},
+           "probes": {"x_m": [0.05, 0.1]}, "record": {"duration_s": 1.0, "fs_hz": 1000.0, "seed": 1}}
+    with pytest.raises(SceneError, match=r"F_min=0\.25.*static_branch = false"):
+        scene_mod.plan(scene_mod.load_scene(doc))
+    doc["flow"]["static_branch"] = False
+    assert scene_mod.plan(scene_mod.load_scene(doc)).path == "nonlinear"
+    doc["flow"].update(static_branch=True, solver="linear")  # the linear theory has no static branch
+    assert scene_mod.plan(scene_mod.load_scene(doc)).path == "linear"

@@ -169,16 +169,27 @@ def test_sand_forms_saturated_roll_waves_in_a_periodic_box(F):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "known gap: with the sand static branch joined at u = 0, h = gamma h_stop/beta (2.48 mm at 35 deg), the "
-    "saturated troughs stall near 2.82 mm (local F ~ F_c ~ 0.11, the marginally stable layer) and keep "
-    "flowing, so no material comes to rest between the surges"))
-def test_sand_surges_are_separated_by_material_at_rest():
-    st = flow_state(SAND, 35.0, froude=0.5, model="viscous")
-    h, q = sine_ic(st, 500, 0.5, 0.05)
-    sol = solve(Problem.from_state(SAND, st, boundary="periodic"), n_cells=500, length_m=0.5, t_end_s=30.0,
-                probe_x_m=[0.0], output_fs_hz=10, initial=(h, q), store_final=True)
-    assert np.mean(sol.final_q_m2_s == 0.0) > 0.05
+@pytest.mark.parametrize(("F", "modes"), [(0.3, 2), (0.6, 1)])
+def test_sand_surges_are_separated_by_material_at_rest(F, modes):
+    """The paper's conclusion (§7): the troughs thin below the slowest steady flow (F_min ~ 0.25, §6.1)
+    and stop, so saturated waves become surges separated by material at rest, which stays at rest."""
+    st = flow_state(SAND, 35.0, froude=F, model="viscous")
+    L, n = 1.0, 500
+    h, q = sine_ic(st, n, L, 0.05, modes=modes)
+    sol = solve(Problem.from_state(SAND, st, boundary="periodic"), n_cells=n, length_m=L, t_end_s=15.0,
+                probe_x_m=[0.0], output_fs_hz=50, initial=(h, q), store_final=True)
+    hf, qf = sol.final_h_m, sol.final_q_m2_s
+    rest = qf == 0.0
+    assert np.all(np.isfinite(hf)) and hf.min() > 0
+    assert abs(sol.mass_balance_error) < 1e-10
+    assert rest.mean() > 0.15
+    # one stretch at rest between each pair of surges (periodic box)
+    assert np.count_nonzero(np.diff(np.r_[rest, rest[0]].astype(int)) == 1) == modes
+    # surges several times the deposit, and the deposit thinner than the slowest steady flow
+    h_min_flow = SAND.hstop_m(35.0) * (SAND.fr_min + SAND.gamma) / SAND.beta
+    assert hf[rest].max() < h_min_flow < 0.5 * hf.max()
+    law = FrictionLaw.from_material(SAND)
+    assert np.all(law.mu_static(hf[rest]) > math.tan(math.radians(35.0)))
 
 
 @pytest.mark.parametrize("F", [0.45, 0.6, 0.8])
@@ -204,9 +215,12 @@ def test_glass_beads_below_the_critical_froude_number_decay_at_the_theory_rate(F
 # ----------------------------------------------------------------------------- static branch
 @pytest.mark.parametrize(("material", "theta"), [(GLASS_BEADS, 29.0), (SAND, 35.0)])
 def test_thin_layers_come_to_rest_and_stay_there(material, theta):
-    """Below the thinnest flowing layer (h_stop for beads, gamma h_stop/beta for sand) the layer stops."""
-    h_arrest = float(material.min_flowing_thickness_m(theta))
-    h = np.full(100, 0.9 * h_arrest)
+    """Below the thinnest steady flow the layer stops: h_stop for beads; for sand the layer of F_min
+    (§6.1), 3.20 mm at 35 deg, above the velocity law's own end gamma h_stop/beta = 2.48 mm."""
+    law = FrictionLaw.from_material(material)
+    h_arrest = float(material.hstop_m(theta)) * (law.froude_join + material.gamma) / material.beta
+    assert h_arrest >= float(material.min_flowing_thickness_m(theta))
+    h = np.full(100, 0.97 * h_arrest)
     q = h * 0.05  # launched at 5 cm/s
     st = flow_state(material, theta, froude=1.0)
     pb = Problem(material=material, theta_deg=theta, base_h_m=st.h_m, base_u_m_s=st.u_m_s, boundary="periodic")
@@ -220,6 +234,16 @@ def test_thin_layers_come_to_rest_and_stay_there(material, theta):
     sol = solve(pb, n_cells=100, length_m=0.1, t_end_s=3.0, probe_x_m=[0.05], output_fs_hz=10,
                 initial=(h2, h2 * 0.5 * u2), store_final=True)
     np.testing.assert_allclose(sol.final_q_m2_s / h2, u2, rtol=1e-3)
+
+
+def test_a_base_flow_slower_than_the_slowest_steady_flow_is_refused():
+    st = flow_state(SAND, 35.0, froude=0.2)  # F_min ~ 0.25 (§6.1)
+    with pytest.raises(PhysicsDomainError, match=r"F=0\.2 .*F_min=0\.25.*static_branch = false"):
+        solve(Problem.from_state(SAND, st), n_cells=50, length_m=0.05, t_end_s=0.1, probe_x_m=[0.0],
+              output_fs_hz=100)
+    sol = solve(Problem.from_state(SAND, st, static_branch=False), n_cells=50, length_m=0.05, t_end_s=0.1,
+                probe_x_m=[0.0], output_fs_hz=100)
+    np.testing.assert_allclose(sol.h_m, st.h_m, rtol=1e-12)
 
 
 def test_beads_hysteresis_between_h_stop_and_h_start():

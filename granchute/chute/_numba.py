@@ -22,31 +22,28 @@ _JIT: dict = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 @nb.njit(**_JIT)
 def _mu(h, w, prm):
-    tan1, tan2, tan3, L, beta, gamma, kappa, fj = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7]
+    tan1, tan2, L, beta, gamma, kappa, fj = prm[0], prm[1], prm[3], prm[4], prm[5], prm[6], prm[7]
     sq = math.sqrt(G * h)
     fr = w / sq
     B = beta * h / L
     D = tan2 - tan1
     s = fr + gamma
     if fj > 0.0 and fr < fj:
-        ms = tan3 + D * math.exp(-h / L)
-        mstop = tan1 + D / (1.0 + h / L)
+        ms = _mu_static(h, prm)
+        mend = tan1 + D * (fj + gamma) / (fj + gamma + B)
         r = max(fr / fj, 1e-300)
         rk = r ** kappa
-        return ms + rk * (mstop - ms), kappa * rk / r * (mstop - ms) / (fj * sq)
+        return ms + rk * (mend - ms), kappa * rk / r * (mend - ms) / (fj * sq)
     return tan1 + D * s / (s + B), D * B / ((s + B) * (s + B)) / sq
 
 
 @nb.njit(**_JIT)
 def _mu_static(h, prm):
     tan1, tan2, tan3, L, beta, gamma, fj, static = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[7], prm[8]
-    dyn0 = tan1 + (tan2 - tan1) * gamma / (gamma + beta * h / L)
+    mend = tan1 + (tan2 - tan1) * (fj + gamma) / (fj + gamma + beta * h / L)
     if static == 0.0:
-        return dyn0
-    ms = tan3 + (tan2 - tan1) * math.exp(-h / L)
-    if fj > 0.0:
-        return ms
-    return max(ms, dyn0)
+        return mend
+    return max(tan3 + (tan2 - tan1) * math.exp(-h / L), mend)
 
 
 @nb.njit(**_JIT)

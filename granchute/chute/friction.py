@@ -11,24 +11,34 @@ Static branch (Pouliquen & Forterre 2002, JFM 453, the "flow/no-flow" extension)
 
     mu_start(h) = tan d3 + (tan d2 - tan d1) exp(-h / L),
 
-the friction a layer at rest can sustain. The flowing law ends where the steady flow of thickness h_stop
-would have its Froude number, Fr* = beta - gamma (the velocity law at h = h_stop), clipped at 0. There
-mu_dyn(h, Fr*) = mu_stop(h) = tan d1 + (tan d2 - tan d1)/(1 + h/L), the inverse of the h_stop law. Below
-Fr* the friction interpolates between the two branches (Pouliquen & Forterre 2002):
+the friction a layer at rest can sustain. The flowing law ends at a Froude number Fr*: where the steady
+flow of thickness h_stop would have its Froude number, beta - gamma (the velocity law at h = h_stop), or
+at the material's slowest steady flow ``fr_min`` when that is larger (clipped at 0). There the flowing
+law takes its end value mu_end(h) = mu_dyn(h, Fr*), which is mu_stop(h) = tan d1 + (tan d2 - tan d1)/(1 + h/L),
+the inverse of the h_stop law, for beads. A layer at rest holds up to
 
-    mu(h, Fr) = mu_start(h) + (Fr / Fr*)^kappa (mu_stop(h) - mu_start(h)),   0 < Fr < Fr*.
+    mu_s(h) = max(mu_start(h), mu_end(h)),
+
+so that it never needs less friction to stay at rest than the flowing law gives at its slowest. Below
+Fr* the friction interpolates between the two (Pouliquen & Forterre 2002):
+
+    mu(h, Fr) = mu_s(h) + (Fr / Fr*)^kappa (mu_end(h) - mu_s(h)),   0 < Fr < Fr*,
+
+nearly flat at mu_end for their kappa = 1e-3: a layer thinner than the one whose steady flow has Fr*
+decelerates at fixed friction and stops.
 
 * Glass beads (gamma = 0): Fr* = beta; a layer thinner than h_stop decelerates and stops; a layer at rest
   starts again only above h_start (mu_start < tan theta): the hysteresis of the paper's §2.
-* Sand (gamma = 0.77 > beta = 0.65): Fr* = 0, the flowing branch reaches u = 0 at h = gamma h_stop/beta
-  (mu_dyn(h, 0) = tan theta there), and the static threshold is joined there instead:
-  mu_s(h) = max(mu_start(h), mu_dyn(h, 0)), so that a layer at rest never needs less friction than the
-  flowing law gives at vanishing speed.
+* Sand (gamma = 0.77 > beta = 0.65): the velocity law itself reaches u = 0 at h = gamma h_stop/beta,
+  but the paper's sand never flows steadily below F_min ~ 0.25 (§6.1), so Fr* = ``fr_min`` = 0.226
+  (h = 3.20 mm at 35 deg, against h_stop = 2.09 mm). Troughs of roll waves thin below that layer and
+  stop: surges separated by material at rest (§7). Without ``fr_min`` (a user material), Fr* = 0 and
+  the static threshold joins the flowing law at u = 0.
 
 At rest (u = 0) the friction is a Coulomb threshold: the layer stays at rest while |tan theta| <= mu_s(h)
-(Bouchut et al. 2003 / Mangeney et al. 2007 treatment, REFERENCE §4). The angle d3 and exponent kappa are
-material parameters (:class:`granchute.materials.Material` ``delta3_deg``, ``kappa``); when a material
-leaves ``delta3_deg`` unset, d3 = d1 + 0.11 (d2 - d1) is taken (the beads' offset).
+(Bouchut et al. 2003 / Mangeney et al. 2007 treatment, REFERENCE §4). The angle d3, exponent kappa and
+``fr_min`` are material parameters (:class:`granchute.materials.Material`); when a material leaves
+``delta3_deg`` unset, d3 = d1 + 0.11 (d2 - d1) is taken (the beads' offset).
 """
 
 from __future__ import annotations
@@ -39,6 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from granchute.errors import PhysicsDomainError
 from granchute.materials import GRAVITY_M_S2, Material
 
 __all__ = ["DEFAULT_DELTA3_FRACTION", "FrictionLaw"]
@@ -57,6 +68,9 @@ class FrictionLaw:
     ----------
     tan1, tan2, tan3 : float
         tan d1, tan d2, tan d3.
+    fr_min : float
+        Smallest Froude number u/sqrt(g h) of a steady flow, when the material has one beyond
+        beta - gamma (:attr:`granchute.materials.Material.fr_min`; 0: none).
     L_m : float
         Length L of the h_stop law [m].
     beta, gamma, kappa : float
@@ -74,6 +88,7 @@ class FrictionLaw:
     gamma: float
     kappa: float
     static: bool = True
+    fr_min: float = 0.0
 
     @classmethod
     def from_material(cls, material: Material, *, static: bool = True) -> FrictionLaw:
@@ -83,12 +98,42 @@ class FrictionLaw:
             d3 = material.delta1_deg + DEFAULT_DELTA3_FRACTION * (material.delta2_deg - material.delta1_deg)
         return cls(math.tan(math.radians(material.delta1_deg)), math.tan(math.radians(material.delta2_deg)),
                    math.tan(math.radians(d3)), material.L_m, material.beta, material.gamma, material.kappa,
-                   static)
+                   static, material.fr_min or 0.0)
 
     @property
     def froude_join(self) -> float:
-        """Fr* = max(beta - gamma, 0), where the flowing law meets the static interpolation."""
-        return max(self.beta - self.gamma, 0.0) if self.static else 0.0
+        """Fr* = max(beta - gamma, fr_min, 0), where the flowing law meets the static interpolation."""
+        return max(self.beta - self.gamma, self.fr_min, 0.0) if self.static else 0.0
+
+    def check_base_flow(self, h_m: float, u_m_s: float, theta_deg: float, *, material_name: str = "") -> None:
+        """Refuse a steady base flow slower than the flowing branch's end Fr* (it would stop).
+
+        Parameters
+        ----------
+        h_m, u_m_s : float
+            Thickness [m] and depth-averaged velocity [m/s] of the base flow.
+        theta_deg : float
+            Slope [deg], for the Froude number u / sqrt(g h cos theta) the message reports.
+
+        Raises
+        ------
+        PhysicsDomainError
+            If u / sqrt(g h) < Fr* with the static branch on; the message names F, F_min and the way out.
+        """
+        fr = u_m_s / math.sqrt(GRAVITY_M_S2 * h_m)
+        if self.static and fr < self.froude_join * (1.0 - 1e-9):
+            c = math.sqrt(math.cos(math.radians(theta_deg)))
+            raise PhysicsDomainError(
+                f"base flow h={h_m * 1e3:.4g} mm, F={fr / c:.4g} is slower than the slowest steady flow of "
+                f"{material_name or 'this material'} (F_min={self.froude_join / c:.4g} at theta={theta_deg:g} deg): "
+                f"on the static branch it decelerates and stops; raise F above F_min, or set "
+                f"static_branch = false to run the flowing law alone"
+            )
+
+    def mu_end(self, h: FloatArray) -> FloatArray:
+        """mu_dyn(h, Fr*), the flowing law where it ends (mu_stop(h) for beads; at u = 0 when Fr* = 0)."""
+        s = self.froude_join + self.gamma
+        return self.tan1 + (self.tan2 - self.tan1) * s / (s + self.beta * h / self.L_m)
 
     def mu_start(self, h: FloatArray) -> FloatArray:
         """mu_start(h) = tan d3 + (tan d2 - tan d1) exp(-h/L) (Pouliquen & Forterre 2002)."""
@@ -96,11 +141,9 @@ class FrictionLaw:
 
     def mu_static(self, h: FloatArray) -> FloatArray:
         """Largest friction a layer at rest sustains, mu_s(h) (see the module notes)."""
-        dyn0 = self.tan1 + (self.tan2 - self.tan1) * self.gamma / (self.gamma + self.beta * h / self.L_m)
         if not self.static:
-            return dyn0
-        ms = self.mu_start(h)
-        return ms if self.froude_join > 0 else np.maximum(ms, dyn0)
+            return self.mu_end(h)
+        return np.maximum(self.mu_start(h), self.mu_end(h))
 
     def mu_and_slope(self, h: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
         """mu(h, w) and d mu / d w [s/m] for speeds w = |u| > 0 [m/s]."""
@@ -116,10 +159,10 @@ class FrictionLaw:
             low = fr < fj
             if np.any(low):
                 hl = h[low]
-                ms = self.mu_start(hl)
-                mstop = self.tan1 + D / (1.0 + hl / self.L_m)
+                ms = self.mu_static(hl)
+                mend = self.mu_end(hl)
                 r = np.maximum(fr[low] / fj, 1e-300)
                 rk = r ** self.kappa
-                mu[low] = ms + rk * (mstop - ms)
-                dmu[low] = self.kappa * rk / r * (mstop - ms) / (fj * sq[low])
+                mu[low] = ms + rk * (mend - ms)
+                dmu[low] = self.kappa * rk / r * (mend - ms) / (fj * sq[low])
         return mu, dmu

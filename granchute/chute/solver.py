@@ -604,6 +604,7 @@ def solve(problem: Problem, *, n_cells: int, length_m: float, t_end_s: float, pr
     gp = GRAVITY_M_S2 * math.cos(math.radians(th))
     tan_t = math.tan(math.radians(th))
     law = FrictionLaw.from_material(mat, static=problem.static_branch)
+    law.check_base_flow(problem.base_h_m, problem.base_u_m_s, th, material_name=mat.name)
     periodic = problem.boundary == "periodic"
     if problem.boundary not in ("periodic", "open"):
         raise PhysicsDomainError(f"boundary={problem.boundary!r} is not 'periodic' or 'open'")
