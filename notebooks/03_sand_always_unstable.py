@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -33,7 +35,7 @@ from granchute.materials import SAND
 # %%
 for theta in (32.0, 34.0, 36.0):
     print(f"theta = {theta:g} deg: F_c = {theory.critical_froude(gamma=SAND.gamma, theta_deg=theta):.3f}, "
-          f"thinnest flowing layer {SAND.min_flowing_thickness_m(theta) * 1e3:.2f} mm")
+          f"the velocity law reaches u = 0 at {SAND.min_flowing_thickness_m(theta) * 1e3:.2f} mm")
 
 # %% [markdown]
 # ## σ_max(F): what the equation says
@@ -93,3 +95,42 @@ plots.plot_dispersion(fits, curve, title="(sand, 34°, F = 0.8)")
 # %%
 print(f"viscous cutoff: {theory.cutoff_frequency_hz(state):.2f} Hz; inviscid model: "
       f"{theory.cutoff_frequency_hz(theory.flow_state(SAND, 34.0, froude=0.8, model='inviscid'))}")
+
+# %% [markdown]
+# ## Beyond the linear regime: surges separated by material at rest
+#
+# The paper ends (§7) on what this instability at the onset of flow does once it saturates: the
+# troughs become thinner than the thinnest layer that can flow, and the flow becomes "a succession of
+# surges separated by material at rest". The nonlinear solver reproduces this. Its static branch ends
+# sand's flowing law at the slowest steady flow of the experiment, F_min ≈ 0.25 (§6.1; 3.2 mm at 35°);
+# a thinner layer decelerates at nearly constant friction and stops (`granchute.chute.friction`).
+#
+# A 1 m periodic box at 35°, F = 0.3, seeded with two wavelengths of a 5% perturbation:
+
+# %%
+import matplotlib.pyplot as plt
+
+from granchute.chute import Problem, solve
+
+base = theory.flow_state(SAND, 35.0, froude=0.3)
+L, n = 1.0, 500
+x = (np.arange(n) + 0.5) * L / n
+h0 = base.h_m * (1 + 0.05 * np.sin(4 * np.pi * x / L))
+run = solve(Problem.from_state(SAND, base, boundary="periodic"), n_cells=n, length_m=L, t_end_s=15.0,
+            probe_x_m=[0.0], output_fs_hz=50, initial=(h0, h0 * base.u_m_s), store_final=True)
+at_rest = run.final_q_m2_s == 0.0
+h_min_flow = SAND.hstop_m(35.0) * (SAND.fr_min + SAND.gamma) / SAND.beta
+print(f"mean layer {base.h_m * 1e3:.2f} mm; after 15 s: {at_rest.mean():.0%} of the box at rest, "
+      f"{run.final_h_m[at_rest].max() * 1e3:.2f} mm thick (thinnest steady flow {h_min_flow * 1e3:.2f} mm), "
+      f"surges up to {run.final_h_m.max() * 1e3:.1f} mm; mass balance error {run.mass_balance_error:.1e}")
+
+# %%
+fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5), layout="constrained")
+ax1.plot(x, run.final_h_m * 1e3, "k-")
+ax1.fill_between(x, 0, run.final_h_m * 1e3, where=at_rest, color="tab:orange", alpha=0.4, label="at rest")
+ax1.axhline(h_min_flow * 1e3, color="tab:blue", ls="--", lw=1, label="thinnest steady flow")
+ax1.set(xlabel="x [m]", ylabel="h [mm]", title="sand, 35°, F = 0.3: t = 15 s")
+ax1.legend(loc="upper left")
+ax2.plot(run.t_s, run.h_m[0] * 1e3, "k-", lw=0.8)
+ax2.set(xlabel="t [s]", ylabel="h(x = 0) [mm]", title="what a probe sees: surges, then a layer at rest")
+fig

@@ -105,21 +105,30 @@ def test_observed_order_on_a_smooth_problem_is_at_least_1_8(limiter, integrator)
 @pytest.mark.slow
 @pytest.mark.parametrize("f_hz", [2.0, 5.0, 10.0])
 def test_linear_regime_matches_theory_and_the_linear_propagator(f_hz):
-    """0.01 mm forcing, beads 29 deg, F = 1.02, viscous model (issue 5, "Linear regime")."""
+    """0.01 mm forcing, beads 29 deg, F = 1.02, viscous model (issue 5, "Linear regime").
+
+    The solver's response splits into its odd part in the forcing amplitude A, (h(A) - h(-A))/2, which
+    holds the linear response, and its even part, the second harmonic and mean-flow change that the
+    quadratic terms make. Kinematic waves hardly disperse, so the second harmonic grows near-resonantly:
+    at 0.01 mm it is ~7% of the wave at 0.66 m (2 and 5 Hz). The linear propagator must match the odd
+    part at 0.01 mm and the full traces at 0.001 mm, and the even part must scale as A^2.
+    """
     st = flow_state(GLASS_BEADS, 29.0, froude=1.02, model="viscous")
     th = dispersion(st, [f_hz])
     x = np.array([0.06, 0.16, 0.66])
     dx, L, T0, T = 4e-4, 1.0, 3.5, 5.5
-    traces = {}
-    for amp in (1e-5, 1e-6):
-        inlet = fz.InletSignal(periodic=fz.sine(f_hz, amp))
+    runs = {}
+    for amp in (1e-5, -1e-5, 1e-6, -1e-6):
+        s0 = fz.sine(f_hz, abs(amp))
+        inlet = fz.InletSignal(periodic=fz.HarmonicSignal(s0.frequency_hz, math.copysign(1, amp) * s0.coefficients_m,
+                                                          s0.waveform))
         pb = Problem.from_state(GLASS_BEADS, st, boundary="open", inflow=ModeInflow(st, inlet, dx),
                                 sponge_length_m=0.3)
         sol = solve(pb, n_cells=round(L / dx), length_m=L, t_end_s=T, probe_x_m=x, output_fs_hz=400,
                     t_output_start_s=T0)
-        traces[amp] = (sol.t_s, sol.h_m - st.h_m, propagate(inlet, st, x, sol.t_s))
         assert sol.mass_balance_error < 1e-10
-    t, dh, lin = traces[1e-5]
+        runs[amp] = (sol.t_s, sol.h_m - st.h_m, propagate(inlet, st, x, sol.t_s))
+    t, dh, lin = runs[1e-5]
     C = np.array([fit(t, d, f_hz) for d in dh])
     Cl = np.array([fit(t, d, f_hz) for d in lin])
     # sigma and v_phi from the solver's probe traces (far pair; cycle count from the theory)
@@ -133,11 +142,20 @@ def test_linear_regime_matches_theory_and_the_linear_propagator(f_hz):
     assert v_phi == pytest.approx(v_th, rel=5e-3)
     # propagator vs solver: the forced component at every probe within 2% of its amplitude
     assert np.all(np.abs(C - Cl) <= 0.02 * np.abs(Cl)), np.abs(C / Cl - 1)
-    # full traces agree within 2% of the amplitude where the flow is linear (0.001 mm); at 0.01 mm the
-    # solver also grows a second harmonic by near-resonant interaction (kinematic waves hardly disperse)
-    t, dh, lin = traces[1e-6]
+    even = {}
+    for a in (1e-5, 1e-6):
+        (_, hp, lin), (_, hm, _) = runs[a], runs[-a]
+        odd, even[a] = 0.5 * (hp - hm), 0.5 * (hp + hm)
+        amp = np.abs(lin).max(axis=1)
+        # the solver's linear response, whole traces, within 2% of the amplitude at every probe
+        assert np.all(np.abs(odd - lin).max(axis=1) <= 0.02 * amp), np.abs(odd - lin).max(axis=1) / amp
+    # at 0.001 mm the full traces agree within 2% ...
+    t, dh, lin = runs[1e-6]
     amp = np.abs(lin).max(axis=1)
     assert np.all(np.abs(dh - lin).max(axis=1) <= 0.02 * amp), np.abs(dh - lin).max(axis=1) / amp
+    # ... and what the full traces add at 0.01 mm is quadratic in A: 10x the amplitude, 100x the even part
+    ratio = np.abs(even[1e-5]).max(axis=1) / np.abs(even[1e-6]).max(axis=1)
+    np.testing.assert_allclose(ratio, 100.0, rtol=0.03)  # measured 98.5-100.0
 
 
 # ----------------------------------------------------------------------------- nonlinear regime

@@ -64,21 +64,18 @@ def _friction(h, q, s, gp, tan_t, prm, cn, h_dry):
             continue
         sq = math.sqrt(G * hi_)
         if cn and u > 0.0 and (fj <= 0.0 or u >= fj * sq):
-            # trapezoidal rule on the flowing branch: mu = tan1 + D s/(s + B), s = w/sq + gamma,
-            # solved by a chord iteration (Jacobian frozen at u*: converges in 1-2 steps, as tau mu'' dw ~ 0)
-            inv_sq = 1.0 / sq
+            # trapezoidal rule on the flowing branch, w = rhs0 - tau mu(w)/2 with mu = tan1 + D s/(s + B),
+            # s = w/sq + gamma: a quadratic in s with one positive root (FrictionLaw.trapezoidal_speed)
             B = beta * hi_ / L
-            s0 = u * inv_sq + gamma
-            den = 1.0 / (s0 + B)
-            rhs0 = u + tau * (tan_t - 0.5 * (tan1 + D * s0 * den))
-            J = 1.0 / (1.0 + 0.5 * tau * D * B * den * den * inv_sq)
-            w = u
-            for _it in range(40):
-                sw = w * inv_sq + gamma
-                dw = (w - rhs0 + 0.5 * tau * (tan1 + D * sw / (sw + B))) * J
-                w -= dw
-                if abs(dw) <= 1e-15 * abs(w):
-                    break
+            s0 = u / sq + gamma
+            rhs0 = u + tau * (tan_t - 0.5 * (tan1 + D * s0 / (s0 + B)))
+            c = rhs0 - 0.5 * tau * tan1 + sq * gamma
+            w = -1.0
+            if c > 0.0:
+                b = sq * B - c + 0.5 * tau * D
+                disc = math.sqrt(b * b + 4.0 * sq * c * B)
+                sw = 2.0 * c * B / (b + disc) if b >= 0.0 else (disc - b) / (2.0 * sq)
+                w = rhs0 - 0.5 * tau * (tan1 + D * sw / (sw + B))
             if w > fj * sq:
                 q[i] = hi_ * w
                 continue

@@ -145,6 +145,42 @@ class FrictionLaw:
             return self.mu_end(h)
         return np.maximum(self.mu_start(h), self.mu_end(h))
 
+    def trapezoidal_speed(self, h: FloatArray, u: FloatArray, tau: float, tan_t: float) -> FloatArray:
+        """Speed after a trapezoidal friction sub-step on the flowing branch, in closed form.
+
+        Solves w = u + tau (tan theta - (mu(h, u) + mu(h, w)) / 2) with the flowing law
+        mu = tan d1 + D s / (s + B), s = w / sqrt(g h) + gamma, B = beta h / L, D = tan d2 - tan d1.
+        Multiplied by s + B it is the quadratic sqrt(gh) s^2 + (sqrt(gh) B - c + tau D/2) s - c B = 0,
+        c = rhs0 - tau tan d1 / 2 + sqrt(gh) gamma, which has exactly one positive root when c > 0.
+
+        Parameters
+        ----------
+        h, u : ndarray
+            Thickness [m] and speed before the sub-step [m/s] (u > 0 on the flowing branch).
+        tau : float
+            Sub-step length times g cos theta [m/s].
+        tan_t : float
+            tan theta.
+
+        Returns
+        -------
+        ndarray
+            The new speed [m/s]; -1 where no root lies on the flowing branch (w <= Fr* sqrt(g h)), for the
+            caller's bracketed backward-Euler solve.
+        """
+        sq = np.sqrt(GRAVITY_M_S2 * h)
+        B = self.beta * h / self.L_m
+        D = self.tan2 - self.tan1
+        s0 = u / sq + self.gamma
+        rhs0 = u + tau * (tan_t - 0.5 * (self.tan1 + D * s0 / (s0 + B)))
+        c = rhs0 - 0.5 * tau * self.tan1 + sq * self.gamma
+        b = sq * B - c + 0.5 * tau * D
+        disc = np.sqrt(b * b + 4.0 * sq * np.maximum(c, 0.0) * B)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.where(b >= 0.0, 2.0 * c * B / (b + disc), (disc - b) / (2.0 * sq))
+        w = rhs0 - 0.5 * tau * (self.tan1 + D * s / (s + B))
+        return np.where((c > 0.0) & (w > self.froude_join * sq), w, -1.0)
+
     def mu_and_slope(self, h: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
         """mu(h, w) and d mu / d w [s/m] for speeds w = |u| > 0 [m/s]."""
         sq = np.sqrt(GRAVITY_M_S2 * h)

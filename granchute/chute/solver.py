@@ -474,17 +474,8 @@ def _friction_step(h: FloatArray, q: FloatArray, s: float, law: FrictionLaw, *, 
         all_cn = bool(np.all(cn_ok))
         hc = hs if all_cn else hs[cn_ok]
         us = u if all_cn else u[cn_ok]
-        mu_s, _ = law.mu_and_slope(hc, us)
-        rhs0 = us + tau * (tan_t - 0.5 * mu_s)
-        w = us.copy()
-        for _ in range(30):
-            mu, dmu = law.mu_and_slope(hc, w)
-            G = w - rhs0 + 0.5 * tau * mu
-            dw = G / (1.0 + 0.5 * tau * dmu)
-            w -= dw
-            if float(np.max(np.abs(dw))) <= 1e-15 * float(np.max(np.abs(w))) + 1e-300:
-                break
-        good = w > (fj * np.sqrt(GRAVITY_M_S2 * hc) if fj > 0 else 0.0)
+        w = law.trapezoidal_speed(hc, us, tau, tan_t)
+        good = w > 0.0
         if all_cn and bool(np.all(good)):
             return h * w
         idx = np.flatnonzero(cn_ok)
