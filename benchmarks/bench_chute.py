@@ -251,7 +251,8 @@ def profile(n: int = 2000) -> dict:
             return b * 1e6
 
         qq = q.copy()
-        fr = best(lambda: K._friction(h, qq, 1e-4, gp, tt, prm, True, 1e-9))
+        wk = np.empty(n)
+        fr = best(lambda: K._friction(h, qq, 1e-4, gp, tt, prm, True, 1e-9, wk))
         rhs = best(lambda: K._rhs(H, Q, 1.0 / n, gp, 1.0, 0.0, 4, 1e-9, *w))
         G = np.zeros((3, 2, 2))
         fsc = np.array([1e-5, 1.0 / n, gp, tt, 1.0, 0.0, 1e-9, st.h_m, st.h_m * st.u_m_s])

@@ -254,6 +254,24 @@ def test_thin_layers_come_to_rest_and_stay_there(material, theta):
     np.testing.assert_allclose(sol.final_q_m2_s / h2, u2, rtol=1e-3)
 
 
+@pytest.mark.parametrize(("material", "theta"), [(GLASS_BEADS, 29.0), (SAND, 35.0)])
+@pytest.mark.parametrize("tau", [1e-6, 1e-3, 0.3])
+def test_the_closed_form_trapezoidal_friction_step_solves_its_equation(material, theta, tau):
+    """w = u + tau (tan theta - (mu(u) + mu(w))/2) holds to round-off, from slow to stiff sub-steps."""
+    law = FrictionLaw.from_material(material, static=False)
+    tan_t = math.tan(math.radians(theta))
+    h = np.linspace(1.3, 6.0, 40) * float(material.hstop_m(theta))
+    u = np.asarray(material.velocity_m_s(h, theta)) * np.linspace(0.2, 3.0, 40)
+    w = law.trapezoidal_speed(h, u, tau, tan_t)
+    assert np.all(w > 0)
+    mu_u, _ = law.mu_and_slope(h, u)
+    mu_w, _ = law.mu_and_slope(h, w)
+    resid = w - u - tau * (tan_t - 0.5 * (mu_u + mu_w))
+    assert np.all(np.abs(resid) <= 4e-16 * (np.abs(u) + tau))
+    # no root on the flowing branch (friction would reverse the flow): flagged for the bracketed solve
+    assert law.trapezoidal_speed(h[:1], np.array([1e-3]), 10.0, 0.0)[0] == -1.0
+
+
 def test_a_base_flow_slower_than_the_slowest_steady_flow_is_refused():
     st = flow_state(SAND, 35.0, froude=0.2)  # F_min ~ 0.25 (§6.1)
     with pytest.raises(PhysicsDomainError, match=r"F=0\.2 .*F_min=0\.25.*static_branch = false"):

@@ -47,11 +47,35 @@ def _mu_static(h, prm):
 
 
 @nb.njit(**_JIT)
-def _friction(h, q, s, gp, tan_t, prm, cn, h_dry):
+def _trapezoidal_speeds(h, q, tau, tan_t, prm, h_dry, w):
+    """Closed-form trapezoidal speeds (FrictionLaw.trapezoidal_speed) for every cell, branch-free so that
+    it vectorises; w = -1 where the root is not on the flowing branch (or u < Fr* sqrt(g h))."""
+    tan1, tan2, L, beta, gamma, fj = prm[0], prm[1], prm[3], prm[4], prm[5], prm[7]
+    D = tan2 - tan1
+    for i in range(h.size):
+        hi_ = max(h[i], h_dry)
+        u = q[i] / hi_
+        sq = math.sqrt(G * hi_)
+        B = beta * hi_ / L
+        s0 = u / sq + gamma
+        rhs0 = u + tau * (tan_t - 0.5 * (tan1 + D * s0 / (s0 + B)))
+        c = rhs0 - 0.5 * tau * tan1 + sq * gamma
+        b = sq * B - c + 0.5 * tau * D
+        disc = math.sqrt(b * b + 4.0 * sq * max(c, 0.0) * B)
+        sw = 2.0 * c * B / (b + disc) if b >= 0.0 else (disc - b) / (2.0 * sq)
+        wi = rhs0 - 0.5 * tau * (tan1 + D * sw / (sw + B))
+        w[i] = wi if (c > 0.0 and u > 0.0 and u >= fj * sq and wi > fj * sq) else -1.0
+
+
+@nb.njit(**_JIT)
+def _friction(h, q, s, gp, tan_t, prm, cn, h_dry, wk):
+    """Friction half step in place; wk is scratch of h.size."""
     tau = s * gp
-    tan1, tan2, tan3, L, beta, gamma, fj = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[7]
+    tan1, tan2, tan3 = prm[0], prm[1], prm[2]
     D = tan2 - tan1
     mu_s_bound = max(tan3 + D, tan2)  # mu_static(h) <= this for every h
+    if cn:
+        _trapezoidal_speeds(h, q, tau, tan_t, prm, h_dry, wk)
     for i in range(h.size):
         hi_ = h[i]
         if hi_ <= h_dry:
@@ -62,23 +86,9 @@ def _friction(h, q, s, gp, tan_t, prm, cn, h_dry):
         if abs(V) <= tau * mu_s_bound and abs(V) <= tau * _mu_static(hi_, prm):
             q[i] = 0.0
             continue
-        sq = math.sqrt(G * hi_)
-        if cn and u > 0.0 and (fj <= 0.0 or u >= fj * sq):
-            # trapezoidal rule on the flowing branch, w = rhs0 - tau mu(w)/2 with mu = tan1 + D s/(s + B),
-            # s = w/sq + gamma: a quadratic in s with one positive root (FrictionLaw.trapezoidal_speed)
-            B = beta * hi_ / L
-            s0 = u / sq + gamma
-            rhs0 = u + tau * (tan_t - 0.5 * (tan1 + D * s0 / (s0 + B)))
-            c = rhs0 - 0.5 * tau * tan1 + sq * gamma
-            w = -1.0
-            if c > 0.0:
-                b = sq * B - c + 0.5 * tau * D
-                disc = math.sqrt(b * b + 4.0 * sq * c * B)
-                sw = 2.0 * c * B / (b + disc) if b >= 0.0 else (disc - b) / (2.0 * sq)
-                w = rhs0 - 0.5 * tau * (tan1 + D * sw / (sw + B))
-            if w > fj * sq:
-                q[i] = hi_ * w
-                continue
+        if cn and wk[i] > 0.0:  # trapezoidal rule on the flowing branch
+            q[i] = hi_ * wk[i]
+            continue
         target = abs(V)
         lo = 0.0
         hi = target
@@ -103,10 +113,8 @@ def _friction(h, q, s, gp, tan_t, prm, cn, h_dry):
 @nb.njit(**_JIT)
 def _koren(a, b):
     """Slope for the face on the b side: third order (kappa = 1/3) where smooth, limited by Koren's phi."""
-    if a * b <= 0.0:
-        return 0.0
     m = min(2.0 * abs(b), (abs(a) + 2.0 * abs(b)) / 3.0, 2.0 * abs(a))
-    return m if a > 0 else -m
+    return math.copysign(m, a) if a * b > 0.0 else 0.0  # branch-free, so that the slope loop vectorises
 
 
 @nb.njit(**_JIT)
@@ -200,7 +208,7 @@ def step(h, q, dt, gh1, gq1, rel1, gh2, gq2, rel2, gh3, gq3, rel3, periodic, rk3
     Ghost values (gh, gq, rel) are given at the stage times: t, t + dt, and t + dt/2 (SSP-RK3 only).
     """
     n = h.size
-    _friction(h, q, 0.5 * dt, gp, tan_t, prm, cn, h_dry)
+    _friction(h, q, 0.5 * dt, gp, tan_t, prm, cn, h_dry, dh)
     _fill(H, Q, h, q, gh1, gq1, rel1, periodic)
     fin1, fout1 = _rhs(H, Q, dx, gp, alpha, nu, lim, h_dry, Fh, Fq, Gv, dh, dq, sH, sQ, mH, mQ)
     for i in range(n):
@@ -233,7 +241,7 @@ def step(h, q, dt, gh1, gq1, rel1, gh2, gq2, rel2, gh3, gq3, rel3, periodic, rk3
         msp += hn - h[i]
         h[i] = hn
         q[i] = qb + (q[i] - qb) * f
-    _friction(h, q, 0.5 * dt, gp, tan_t, prm, cn, h_dry)
+    _friction(h, q, 0.5 * dt, gp, tan_t, prm, cn, h_dry, dh)
     hmin = np.inf
     hmax = -np.inf
     smax = 0.0
