@@ -325,7 +325,7 @@ def material_from_mapping(table: Mapping[str, Any]) -> Material:
     """Build a :class:`Material` from a mapping such as a ``[flow.material]`` TOML table.
 
     Required keys: ``d_m, L_over_d, delta1_deg, delta2_deg, beta, la_over_d``; optional ``name``,
-    ``gamma`` (0), ``delta3_deg``, ``kappa``. A ``base = "glass-beads"`` key starts from a preset.
+    ``gamma`` (0), ``delta3_deg``, ``kappa``, ``fr_min``. A ``base = "glass-beads"`` key starts from a preset.
     """
     data = dict(table)
     base = data.pop("base", None)

@@ -317,9 +317,11 @@ def test_dark_and_saturated_channels_warn(tmp_path):
     assert "dead.npz: channel 2 (x = 0.3 m) is saturated: 90% of its samples" in text
     assert "lower the detector gain" in text
     assert "channel 0" not in text
-    with pytest.warns(DataQualityWarning, match="channel 1 .* is dark"):
+    with pytest.warns(DataQualityWarning) as got:
         for _ in iter_chunks(path, chunk_samples=300):
             pass
+    text = " | ".join(str(w.message) for w in got)
+    assert "channel 1 (x = 0.2 m) is dark" in text and "channel 2 (x = 0.3 m) is saturated" in text
 
 
 @pytest.mark.parametrize("bad", ["complex", "str", "bool"])

@@ -72,7 +72,8 @@ def test_inconsistent_recordings_are_refused(kw, pattern):
 
 def test_missing_fs_needs_flag(tmp_path):
     path = tmp_path / "nofs.npz"
-    np.savez(path, intensity=np.ones((2, 10), dtype=np.int16), probe_x_m=[0.0, 0.1])
+    inten = np.random.default_rng(1).integers(1000, 2000, size=(2, 10)).astype(np.int16)
+    np.savez(path, intensity=inten, probe_x_m=[0.0, 0.1])
     with pytest.raises(RecordingError, match="no fs_hz in the file; give the sampling rate with --fs-hz"):
         read_recording(path)
     assert read_recording(path, fs_hz=1000.0).fs_hz == 1000.0

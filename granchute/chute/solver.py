@@ -16,7 +16,8 @@ Scheme (REFERENCE §4):
   fluxes; all advanced by the three-stage third-order SSP Runge-Kutta method of Shu & Osher (1988)
   (``"ssp-rk3"``, default) or Heun's two-stage method (``"ssp-rk2"``);
 * friction and gravity as a pointwise source, Strang-split around the transport step: half steps
-  solved implicitly per cell, by the trapezoidal rule (second order) on the flowing branch, and by
+  solved implicitly per cell, by the trapezoidal rule (second order; a quadratic in closed form,
+  :meth:`granchute.chute.friction.FrictionLaw.trapezoidal_speed`) on the flowing branch, and by
   backward Euler with the Coulomb static test where a cell is at rest, stops or is in the static
   interpolation region (:mod:`granchute.chute.friction`). A cell stays at rest while
   |u* + s g cos(theta) tan(theta)| <= s g cos(theta) mu_s(h) over a sub-step s (Bouchut / Mangeney);
