@@ -283,11 +283,11 @@ their interpolation exponent.
 SAND = Material(
     name="sand", d_m=0.8e-3, L_over_d=2.03, delta1_deg=27.0, delta2_deg=43.4,
     beta=0.65, gamma=0.77, la_over_d=1.82, delta3_deg=28.8,
-    fr_min=round(0.25 * math.sqrt(math.cos(math.radians(35.0))), 4),
+    fr_min=0.25 * math.sqrt(math.cos(math.radians(35.0))),
 )
 """Sand, d = 0.8 mm (Forterre & Pouliquen 2003, figures 3-4 and eq. 6.1).
 
-``fr_min = 0.2263``: the slowest steady flow of this sand, F_min = u/sqrt(g h cos theta) ~ 0.25 at
+``fr_min = 0.22627``: the slowest steady flow of this sand, F_min = u/sqrt(g h cos theta) ~ 0.25 at
 35 deg ("the smallest Froude number F_min ~ 0.25 that can be achieved in the experiment", §6.1; the
 thinnest flow of figure 16 is 3.3 mm, and the velocity law gives 3.20 mm at F = 0.25), written in the
 friction law's u/sqrt(g h): 0.25 sqrt(cos 35 deg). The solver's flowing branch ends there, well above
@@ -295,9 +295,11 @@ the velocity law's own end at u = 0 (h = gamma h_stop/beta): a slower sand layer
 The paper gives F_min at 35 deg only; the same u/sqrt(g h) is used at every angle.
 
 ``delta3_deg = 28.8``: no measurement exists for this sand; it is an assumption, the beads' offset
-scaled by the friction range, delta3 = delta1 + 0.11 (delta2 - delta1). At 32-36 deg its
-mu_start(h) lies below the flowing law's end value, which then sets the static threshold (a layer at
-rest starts above the thinnest steady flow): see :mod:`granchute.chute.friction`.
+scaled by the friction range, delta3 = delta1 + 0.11 (delta2 - delta1). For every h above 0.47 mm
+(every sand layer that flows) its mu_start(h) lies below the flowing law's end value, which then sets
+the static threshold (a layer at rest starts above the thinnest steady flow): see
+:mod:`granchute.chute.friction`. The linear theory (:mod:`granchute.theory`) has no static branch and
+accepts sand down to gamma h_stop/beta; the nonlinear solver refuses base flows below F_min.
 """
 
 MATERIALS: dict[str, Material] = {m.name: m for m in (GLASS_BEADS, SAND)}

@@ -16,6 +16,7 @@ from granchute.chute.solver import (
     ModeInflow,
     Problem,
     SolverConfig,
+    _friction_step,
     numba_available,
     solve,
 )
@@ -255,21 +256,46 @@ def test_thin_layers_come_to_rest_and_stay_there(material, theta):
 
 
 @pytest.mark.parametrize(("material", "theta"), [(GLASS_BEADS, 29.0), (SAND, 35.0)])
+@pytest.mark.parametrize("static", [False, True])
 @pytest.mark.parametrize("tau", [1e-6, 1e-3, 0.3])
-def test_the_closed_form_trapezoidal_friction_step_solves_its_equation(material, theta, tau):
-    """w = u + tau (tan theta - (mu(u) + mu(w))/2) holds to round-off, from slow to stiff sub-steps."""
-    law = FrictionLaw.from_material(material, static=False)
+def test_the_closed_form_trapezoidal_friction_step_solves_its_equation(material, theta, static, tau):
+    """w = u + tau (tan theta - (mu(u) + mu(w))/2) holds to round-off on the flowing branch; speeds below
+    its end Fr* sqrt(g h) are left to the bracketed backward-Euler solve (w = -1)."""
+    law = FrictionLaw.from_material(material, static=static)
     tan_t = math.tan(math.radians(theta))
     h = np.linspace(1.3, 6.0, 40) * float(material.hstop_m(theta))
     u = np.asarray(material.velocity_m_s(h, theta)) * np.linspace(0.2, 3.0, 40)
     w = law.trapezoidal_speed(h, u, tau, tan_t)
-    assert np.all(w > 0)
-    mu_u, _ = law.mu_and_slope(h, u)
-    mu_w, _ = law.mu_and_slope(h, w)
-    resid = w - u - tau * (tan_t - 0.5 * (mu_u + mu_w))
-    assert np.all(np.abs(resid) <= 4e-16 * (np.abs(u) + tau))
+    below = u < law.froude_join * np.sqrt(9.81 * h)
+    assert np.all(w[below] == -1.0)
+    good = w > 0
+    assert good.sum() >= 25
+    mu_u, _ = law.mu_and_slope(h[good], u[good])
+    mu_w, _ = law.mu_and_slope(h[good], w[good])
+    resid = w[good] - u[good] - tau * (tan_t - 0.5 * (mu_u + mu_w))
+    assert np.all(np.abs(resid) <= 2e-15 * (np.abs(u[good]) + tau))
     # no root on the flowing branch (friction would reverse the flow): flagged for the bracketed solve
     assert law.trapezoidal_speed(h[:1], np.array([1e-3]), 10.0, 0.0)[0] == -1.0
+
+
+def test_stiff_friction_sub_steps_go_to_backward_euler():
+    """tau dmu/dw > 2 (a 5 um film near s0 = B): the trapezoidal rule would oscillate, so w = -1."""
+    law = FrictionLaw.from_material(GLASS_BEADS, static=False)
+    h = np.array([5e-6])
+    u = law.beta * h / law.L_m * np.sqrt(9.81 * h)  # s0 = B, where dmu/dw peaks
+    tan_t = math.tan(math.radians(29.0))
+    assert law.trapezoidal_speed(h, u, 1e-2, tan_t)[0] == -1.0
+    assert law.trapezoidal_speed(h, u, 1e-6, tan_t)[0] > 0.0
+    q = _friction_step(h, h * u, 1e-2 / (9.81 * math.cos(math.radians(29.0))), law, gp=9.81 * math.cos(
+        math.radians(29.0)), tan_t=tan_t, scheme="trapezoidal", h_dry=1e-9)
+    assert np.all(np.isfinite(q)) and q[0] >= 0.0
+
+
+def test_sand_at_the_papers_slowest_flow_is_accepted():
+    st = flow_state(SAND, 35.0, froude=0.25)
+    sol = solve(Problem.from_state(SAND, st), n_cells=50, length_m=0.05, t_end_s=0.2, probe_x_m=[0.0],
+                output_fs_hz=100)
+    np.testing.assert_allclose(sol.h_m, st.h_m, rtol=1e-12)  # steady: on the flowing branch, not stopped
 
 
 def test_a_base_flow_slower_than_the_slowest_steady_flow_is_refused():

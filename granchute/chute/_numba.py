@@ -49,7 +49,7 @@ def _mu_static(h, prm):
 @nb.njit(**_JIT)
 def _trapezoidal_speeds(h, q, tau, tan_t, prm, h_dry, w):
     """Closed-form trapezoidal speeds (FrictionLaw.trapezoidal_speed) for every cell, branch-free so that
-    it vectorises; w = -1 where the root is not on the flowing branch (or u < Fr* sqrt(g h))."""
+    it vectorises; w = -1 where it leaves the cell to backward Euler (the same cases as there)."""
     tan1, tan2, L, beta, gamma, fj = prm[0], prm[1], prm[3], prm[4], prm[5], prm[7]
     D = tan2 - tan1
     for i in range(h.size):
@@ -63,8 +63,9 @@ def _trapezoidal_speeds(h, q, tau, tan_t, prm, h_dry, w):
         b = sq * B - c + 0.5 * tau * D
         disc = math.sqrt(b * b + 4.0 * sq * max(c, 0.0) * B)
         sw = 2.0 * c * B / (b + disc) if b >= 0.0 else (disc - b) / (2.0 * sq)
-        wi = rhs0 - 0.5 * tau * (tan1 + D * sw / (sw + B))
-        w[i] = wi if (c > 0.0 and u > 0.0 and u >= fj * sq and wi > fj * sq) else -1.0
+        wi = sq * (sw - gamma) if sw >= 2.0 * gamma else rhs0 - 0.5 * tau * (tan1 + D * sw / (sw + B))
+        stiff = 0.5 * tau * D * B > (s0 + B) * (s0 + B) * sq  # tau dmu/dw(u) > 2
+        w[i] = wi if (c > 0.0 and u > 0.0 and u >= fj * sq and wi > fj * sq and not stiff) else -1.0
 
 
 @nb.njit(**_JIT)

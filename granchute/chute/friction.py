@@ -28,7 +28,9 @@ nearly flat at mu_end for their kappa = 1e-3: a layer thinner than the one whose
 decelerates at fixed friction and stops.
 
 * Glass beads (gamma = 0): Fr* = beta; a layer thinner than h_stop decelerates and stops; a layer at rest
-  starts again only above h_start (mu_start < tan theta): the hysteresis of the paper's §2.
+  starts again only above max(h_start, h_stop): the hysteresis of the paper's §2. With d3 = 22.2 deg,
+  h_start > h_stop above about 28 deg (29 deg: 0.48 against 0.43 mm); below it h_start < h_stop and
+  the layer starts again at h_stop (no hysteresis).
 * Sand (gamma = 0.77 > beta = 0.65): the velocity law itself reaches u = 0 at h = gamma h_stop/beta,
   but the paper's sand never flows steadily below F_min ~ 0.25 (§6.1), so Fr* = ``fr_min`` = 0.226
   (h = 3.20 mm at 35 deg, against h_stop = 2.09 mm). Troughs of roll waves thin below that layer and
@@ -124,8 +126,8 @@ class FrictionLaw:
         if self.static and fr < self.froude_join * (1.0 - 1e-9):
             c = math.sqrt(math.cos(math.radians(theta_deg)))
             raise PhysicsDomainError(
-                f"base flow h={h_m * 1e3:.4g} mm, F={fr / c:.4g} is slower than the slowest steady flow of "
-                f"{material_name or 'this material'} (F_min={self.froude_join / c:.4g} at theta={theta_deg:g} deg): "
+                f"base flow h={h_m * 1e3:.5g} mm, F={fr / c:.5g} is slower than the slowest steady flow of "
+                f"{material_name or 'this material'} (F_min={self.froude_join / c:.5g} at theta={theta_deg:g} deg): "
                 f"on the static branch it decelerates and stops; raise F above F_min, or set "
                 f"static_branch = false to run the flowing law alone"
             )
@@ -165,21 +167,28 @@ class FrictionLaw:
         Returns
         -------
         ndarray
-            The new speed [m/s]; -1 where no root lies on the flowing branch (w <= Fr* sqrt(g h)), for the
-            caller's bracketed backward-Euler solve.
+            The new speed [m/s]; -1 for the caller's bracketed backward-Euler solve where u is not on the
+            flowing branch (u <= 0 or u < Fr* sqrt(g h)), where no root is (w <= Fr* sqrt(g h)), or where
+            the sub-step is stiff, tau dmu/dw(u) > 2: there the trapezoidal rule's amplification
+            (1 - z/2)/(1 + z/2) turns negative and the speed would oscillate; backward Euler is L-stable.
         """
         sq = np.sqrt(GRAVITY_M_S2 * h)
         B = self.beta * h / self.L_m
         D = self.tan2 - self.tan1
-        s0 = u / sq + self.gamma
+        g = self.gamma
+        s0 = u / sq + g
         rhs0 = u + tau * (tan_t - 0.5 * (self.tan1 + D * s0 / (s0 + B)))
-        c = rhs0 - 0.5 * tau * self.tan1 + sq * self.gamma
+        c = rhs0 - 0.5 * tau * self.tan1 + sq * g
         b = sq * B - c + 0.5 * tau * D
         disc = np.sqrt(b * b + 4.0 * sq * np.maximum(c, 0.0) * B)
         with np.errstate(divide="ignore", invalid="ignore"):
             s = np.where(b >= 0.0, 2.0 * c * B / (b + disc), (disc - b) / (2.0 * sq))
-        w = rhs0 - 0.5 * tau * (self.tan1 + D * s / (s + B))
-        return np.where((c > 0.0) & (w > self.froude_join * sq), w, -1.0)
+            # w = sqrt(gh)(s - gamma) has no cancellation when s >= 2 gamma; else w = rhs0 - tau mu(w)/2
+            w = np.where(s >= 2.0 * g, sq * (s - g), rhs0 - 0.5 * tau * (self.tan1 + D * s / (s + B)))
+        stiff = 0.5 * tau * D * B > (s0 + B) ** 2 * sq  # tau dmu/dw(u) > 2
+        fj_sq = self.froude_join * sq
+        ok = (c > 0.0) & (u > 0.0) & (u >= fj_sq) & (w > fj_sq) & ~stiff
+        return np.where(ok, w, -1.0)
 
     def mu_and_slope(self, h: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
         """mu(h, w) and d mu / d w [s/m] for speeds w = |u| > 0 [m/s]."""
