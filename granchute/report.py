@@ -21,7 +21,7 @@ import pandas as pd
 from granchute._fileio import atomic_path
 from granchute.errors import CampaignError
 
-__all__ = ["write_campaign_report", "write_report"]
+__all__ = ["unique_labels", "write_campaign_report", "write_report"]
 
 log = logging.getLogger("granchute.report")
 
@@ -30,6 +30,38 @@ def _write_csv(df: pd.DataFrame, path: Path) -> Path:
     with atomic_path(path) as tmp:
         df.to_csv(tmp, index=False)
     return path
+
+
+def unique_labels(paths: Sequence[str | Path]) -> list[str]:
+    """Distinct file-name labels for report sources, so that no source's figures overwrite another's.
+
+    Each label is the source's stem, lengthened by as many parent folders as it takes to tell it apart
+    from every other source (``a/run.npz``, ``b/run.npz`` -> ``a_run``, ``b_run``); sources that differ
+    only by extension keep it (``run_npz``, ``run_csv``).
+
+    Parameters
+    ----------
+    paths : sequence of str or Path
+        Distinct sources (the same file given twice is the caller's to drop).
+
+    Returns
+    -------
+    list of str
+        One label per path, in order.
+    """
+    full = [Path(p).resolve() for p in paths]
+    keys = [(*f.parent.parts[1:], f.stem) for f in full]
+    labels: list[str] = []
+    for i, key in enumerate(keys):
+        others = [k for j, k in enumerate(keys) if j != i and k != key]
+        depth = 1
+        while depth < len(key) and any(k[-depth:] == key[-depth:] for k in others):
+            depth += 1
+        label = "_".join(key[-depth:])
+        if any(k == key for j, k in enumerate(keys) if j != i):  # same folder and stem: the extension differs
+            label += "_" + full[i].suffix.lstrip(".")
+        labels.append(label)
+    return labels
 
 
 def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool = False) -> list[Path]:
@@ -123,9 +155,8 @@ def write_recording_report(paths: Sequence[str | Path], figdir: str | Path, *, p
     figs = Path(figdir)
     figs.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    for path in paths:
+    for path, stem in zip(paths, unique_labels(paths), strict=True):
         rec = read_recording(path)
-        stem = Path(path).stem
         table = dispersion.analyze_recording(rec, **analysis_options)
         df = table.to_frame()
         written.append(_write_csv(df, figs / f"{stem}_dispersion.csv"))
@@ -145,10 +176,16 @@ def write_report(sources: Sequence[str | Path], figdir: str | Path, *, pdf: bool
                  **analysis_options: Any) -> list[Path]:
     """Report each source: a campaign OUTDIR (folder) or recordings (files)."""
     written: list[Path] = []
-    files = [s for s in sources if not Path(s).is_dir()]
-    for s in sources:
-        if Path(s).is_dir():
-            written += write_campaign_report(s, Path(figdir) / Path(s).name if len(sources) > 1 else figdir, pdf=pdf)
+    first: dict[Path, int] = {}
+    for i, s in enumerate(sources):
+        first.setdefault(Path(s).resolve(), i)
+    unique = [s for i, s in enumerate(sources) if first[Path(s).resolve()] == i]
+    if len(unique) < len(sources):
+        log.warning("a source given more than once is reported once")
+    files = [s for s in unique if not Path(s).is_dir()]
+    dirs = [s for s in unique if Path(s).is_dir()]
+    for s, label in zip(dirs, unique_labels(dirs), strict=True):
+        written += write_campaign_report(s, Path(figdir) / label if len(unique) > 1 else figdir, pdf=pdf)
     if files:
         written += write_recording_report(files, figdir, pdf=pdf, **analysis_options)
     return written

@@ -66,3 +66,32 @@ def test_report_of_a_recording_draws_figures_6_7_8(tmp_path):
     table = pd.read_csv(tmp_path / "figs" / "run_dispersion.csv")
     fund = table[(table["harmonic"] == 1) & (table["method"] == "fit")].iloc[0]
     assert fund["phase_velocity_m_s"] == pytest.approx(0.326, rel=0.01)
+
+
+def test_sources_with_the_same_name_get_distinct_labels(tmp_path):
+    """Two labs' run.npz, or run.npz beside run.csv, never overwrite each other's figures."""
+    from granchute.report import unique_labels
+
+    paths = [tmp_path / "lab-a" / "day1" / "run.npz", tmp_path / "lab-b" / "day1" / "run.npz",
+             tmp_path / "lab-a" / "other.npz", tmp_path / "lab-a" / "day1" / "run.csv"]
+    labels = unique_labels(paths)
+    assert labels == ["lab-a_day1_run_npz", "lab-b_day1_run", "other", "lab-a_day1_run_csv"]
+    assert len(set(labels)) == len(labels)
+    assert unique_labels([tmp_path / "x" / "run.npz"]) == ["run"]  # the usual case keeps its stem
+
+
+def test_report_of_two_recordings_with_one_name_keeps_both(tmp_path):
+    from data_synth.planted import planted_recording
+    from granchute.recording import write_recording
+    from granchute.report import write_report
+
+    paths = []
+    for lab, seed in (("lab-a", 1), ("lab-b", 2)):
+        rec = planted_recording(f0_hz=3.0, sigma_per_m=1.0, phase_velocity_m_s=0.33, duration_s=2.0, seed=seed)
+        paths.append(write_recording(rec, tmp_path / lab / "run.npz"))
+    written = write_report([paths[0], paths[1], paths[0]], tmp_path / "figs", speed_guess_m_s=0.33)
+    names = {p.name for p in written}
+    assert {"lab-a_run_dispersion.csv", "lab-b_run_dispersion.csv"} <= names
+    a = pd.read_csv(tmp_path / "figs" / "lab-a_run_dispersion.csv")
+    b = pd.read_csv(tmp_path / "figs" / "lab-b_run_dispersion.csv")
+    assert not a.equals(b)
