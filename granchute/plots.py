@@ -257,14 +257,16 @@ def plot_phase_velocity_vs_froude(froude: ArrayLike, phase_velocity_over_u0: Arr
     err : array_like, optional
         1-sigma errors of v_phi/u0.
     theory : DataFrame, optional
-        ``froude, c_plus, c0`` curves.
+        ``froude, c_plus`` and one or more ``c0...`` columns (e.g. ``"c0 θ = 34°"``, one per angle when
+        the kinematic-wave speed depends on it, as for sand).
     """
     fig, ax = _fig()
     a = ax[0, 0]
     a.errorbar(froude, phase_velocity_over_u0, yerr=err, fmt="o", ms=4, capsize=2, label="measured")
     if theory is not None:
         a.plot(theory["froude"], theory["c_plus"], "-", label="c+ (gravity waves)")
-        a.plot(theory["froude"], theory["c0"], "--", label="c0 (kinematic waves)")
+        for col in (c for c in theory.columns if c.startswith("c0")):
+            a.plot(theory["froude"], theory[col], "--", label=f"c0 (kinematic waves){col[2:]}")
     a.set(xlabel="F", ylabel="v_φ / u0", title="phase velocity against Froude number")
     a.legend(fontsize=8)
     return fig

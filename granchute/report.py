@@ -127,10 +127,15 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
     per_flow = (fund.groupby(["theta_deg", "froude"], as_index=False)
                 .agg(phase_velocity_m_s=("phase_velocity_m_s", "median"), velocity_m_s=("velocity_m_s", "first")))
     Fg = np.linspace(max(0.2, float(per_flow["froude"].min()) * 0.8), float(per_flow["froude"].max()) * 1.2, 60)
-    theta_ref = float(per_flow["theta_deg"].iloc[0])
-    speeds = pd.DataFrame({"froude": Fg, "c_plus": theory.gravity_wave_speeds(Fg, alpha)[0],
-                           "c0": [theory.flow_state(mat, theta_ref, froude=float(F), alpha=alpha).coeffs.c0
-                                  for F in Fg]})
+    speeds = pd.DataFrame({"froude": Fg, "c_plus": theory.gravity_wave_speeds(Fg, alpha)[0]})
+    c0 = {t: np.array([theory.flow_state(mat, t, froude=float(F), alpha=alpha).coeffs.c0 for F in Fg])
+          for t in sorted(per_flow["theta_deg"].unique())}
+    first = next(iter(c0.values()))
+    if all(np.allclose(v, first, rtol=1e-9) for v in c0.values()):  # beads: c0 depends on neither F nor theta
+        speeds["c0"] = first
+    else:  # sand (gamma > 0): one kinematic-wave curve per angle
+        for t, v in c0.items():
+            speeds[f"c0 θ = {t:g}°"] = v
     ratio = per_flow["phase_velocity_m_s"] / per_flow["velocity_m_s"]
     written += plots.save_figure(plots.plot_phase_velocity_vs_froude(per_flow["froude"], ratio, theory=speeds),
                                  figs / "phase_velocity_vs_froude", pdf=pdf)

@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -95,3 +96,17 @@ def test_report_of_two_recordings_with_one_name_keeps_both(tmp_path):
     a = pd.read_csv(tmp_path / "figs" / "lab-a_run_dispersion.csv")
     b = pd.read_csv(tmp_path / "figs" / "lab-b_run_dispersion.csv")
     assert not a.equals(b)
+
+
+def test_phase_velocity_figure_draws_one_kinematic_curve_per_angle_when_c0_depends_on_it():
+    from granchute import plots, theory
+    from granchute.materials import SAND
+
+    F = np.linspace(0.3, 1.0, 5)
+    th = pd.DataFrame({"froude": F, "c_plus": theory.gravity_wave_speeds(F, 1.0)[0]})
+    for t in (32.0, 36.0):
+        th[f"c0 θ = {t:g}°"] = [theory.flow_state(SAND, t, froude=float(f)).coeffs.c0 for f in F]
+    assert not np.allclose(th["c0 θ = 32°"], th["c0 θ = 36°"], rtol=1e-3)  # sand: c0 varies with theta
+    fig = plots.plot_phase_velocity_vs_froude(F, th["c0 θ = 32°"], theory=th)
+    labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
+    assert "c0 (kinematic waves) θ = 32°" in labels and "c0 (kinematic waves) θ = 36°" in labels
