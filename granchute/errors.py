@@ -15,9 +15,11 @@ __all__ = [
     "GranchuteWarning",
     "MissingDependencyError",
     "NumericalError",
+    "OptionError",
     "PhysicsDomainError",
     "RecordingError",
     "SceneError",
+    "ThresholdError",
 ]
 
 
@@ -35,6 +37,15 @@ class PhysicsDomainError(GranchuteError, ValueError):
 
 class RecordingError(GranchuteError, ValueError):
     """A recording (file or array) is corrupt, inconsistent or unusable."""
+
+
+class OptionError(GranchuteError, ValueError):
+    """An argument of a granchute function is misused: an unknown ``method=``, ``limiter=`` or other choice,
+    or a combination of options that cannot go together. The message lists the valid choices."""
+
+
+class ThresholdError(GranchuteError, ValueError):
+    """The data do not determine the cutoff or the threshold."""
 
 
 class SceneError(GranchuteError, ValueError):

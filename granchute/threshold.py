@@ -30,7 +30,7 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
-from granchute.errors import GranchuteError
+from granchute.errors import ThresholdError
 
 __all__ = [
     "NEUTRAL_FORMS",
@@ -52,10 +52,6 @@ NEUTRAL_FORMS: tuple[NeutralForm, ...] = ("even", "quadratic", "even-quartic")
 truncation error of the even fit."""
 
 CutoffMethod = Literal["local-quadratic", "linear"]
-
-
-class ThresholdError(GranchuteError, ValueError):
-    """The data do not determine the cutoff or the threshold."""
 
 
 # ============================================================================ weighted least squares

@@ -174,6 +174,14 @@ def _columns(columns: list[str], src: str) -> tuple[bool, list[str]]:
 
 def _diagnose(path: Path, skip: int, columns: list[str], src: str) -> None:
     """Find the first ragged row or non-numeric cell and raise a message naming it (slow path)."""
+    try:
+        _diagnose_rows(path, skip, columns, src)
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"{src}: byte {exc.start} after line {skip} is not UTF-8 text ({exc.reason}); "
+                             f"this is not a CSV export, or re-export it as UTF-8") from None
+
+
+def _diagnose_rows(path: Path, skip: int, columns: list[str], src: str) -> None:
     with open(path, encoding="utf-8", newline="") as fh:
         for _ in range(skip):
             fh.readline()
