@@ -3,8 +3,8 @@
 The public faces are re-exported here and loaded on first use (PEP 562), so that importing
 granchute costs nothing and has no side effects: ``granchute analyze`` never loads the theory, and
 no command loads the virtual chute unless it runs one. Modules: ``materials``, ``theory``,
-``recording``, ``optics``, ``signal``, ``dispersion``, ``threshold``, ``chute``, ``scene``,
-``campaign``, ``planner``, ``plots``, ``report``.
+``recording``, ``calibration``, ``optics``, ``signal``, ``dispersion``, ``threshold``, ``chute``,
+``scene``, ``campaign``, ``planner``, ``plots``, ``report``. The user's method reference is in ``docs/``.
 """
 
 from __future__ import annotations
@@ -17,8 +17,10 @@ __version__ = "0.1.0"
 _FACES = {
     "DataQualityWarning": "granchute.errors",
     "GranchuteError": "granchute.errors",
+    "OptionError": "granchute.errors",
     "PhysicsDomainError": "granchute.errors",
     "RecordingError": "granchute.errors",
+    "ThresholdError": "granchute.errors",
     "GLASS_BEADS": "granchute.materials",
     "MATERIALS": "granchute.materials",
     "SAND": "granchute.materials",
@@ -32,22 +34,25 @@ _FACES = {
     "cutoff_frequency_hz": "granchute.theory",
     "flow_state": "granchute.theory",
 }
-_MODULES = ("materials", "theory", "recording", "optics", "signal", "dispersion", "threshold", "chute", "scene",
-            "campaign", "planner", "plots", "report", "errors")
+_MODULES = ("materials", "theory", "recording", "calibration", "optics", "signal", "dispersion", "threshold",
+            "chute", "scene", "campaign", "planner", "plots", "report", "errors")
 
 __all__ = [  # noqa: RUF022 - faces, then modules
-    "GLASS_BEADS", "MATERIALS", "SAND", "DataQualityWarning", "GranchuteError", "Material", "PhysicsDomainError",
-    "Recording", "RecordingError", "__version__", "critical_froude", "critical_thickness_m", "cutoff_frequency_hz",
-    "flow_state", "get_material", "read_recording", "write_recording",
-    "campaign", "chute", "dispersion", "errors", "materials", "optics", "planner", "plots", "recording", "report",
-    "scene", "signal", "theory", "threshold",
+    "GLASS_BEADS", "MATERIALS", "SAND", "DataQualityWarning", "GranchuteError", "Material", "OptionError",
+    "PhysicsDomainError", "Recording", "RecordingError", "ThresholdError", "__version__", "critical_froude",
+    "critical_thickness_m", "cutoff_frequency_hz", "flow_state", "get_material", "read_recording",
+    "write_recording",
+    "calibration", "campaign", "chute", "dispersion", "errors", "materials", "optics", "planner", "plots",
+    "recording", "report", "scene", "signal", "theory", "threshold",
 ]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from granchute.errors import DataQualityWarning as DataQualityWarning
     from granchute.errors import GranchuteError as GranchuteError
+    from granchute.errors import OptionError as OptionError
     from granchute.errors import PhysicsDomainError as PhysicsDomainError
     from granchute.errors import RecordingError as RecordingError
+    from granchute.errors import ThresholdError as ThresholdError
     from granchute.materials import GLASS_BEADS as GLASS_BEADS
     from granchute.materials import MATERIALS as MATERIALS
     from granchute.materials import SAND as SAND

@@ -17,7 +17,8 @@ Two models are offered:
     Re = u0 sqrt(h0) / nu, and the dispersion relation gains -(i/Re) k^2 (w - k): a cubic in k.
     **Convention:** nu = (2/9) (h_stop(theta)/beta) sqrt(g) sin(theta)/sqrt(cos(theta)), Gray &
     Edwards' formula evaluated with the material's own beta and h_stop in the paper's sqrt(g h)
-    velocity-law convention (DESIGN.md). This gives f_c = 8.37 Hz for glass beads at 29 deg, F = 1.02.
+    velocity-law convention (docs/physics.md, "Viscous term"). This gives f_c = 8.37 Hz for glass beads
+    at 29 deg, F = 1.02.
 
 The branch of the spatial problem k(w) is *defined* as the continuation of k = w/c0 from w -> 0
 (the kinematic wave). :func:`spatial_branch` follows it for any real w >= 0 with a vectorised
@@ -182,6 +183,18 @@ def critical_froude(*, alpha: float = 1.0, gamma: float = 0.0, theta_deg: float 
     With alpha = 1 this is F_c = (2/3)(1 - G) (eq. 4.21); F_c = 2/3 for glass beads. Returns 0.0
     when the flow is unstable at every F > 0 (G >= 1).
 
+    Examples
+    --------
+    Glass beads (gamma = 0): 2/3 for a plug flow, 0.894 for a Bagnold profile (the paper prints
+    0.89); sand at 35 deg (gamma = 0.77) is unstable almost from the onset of flow:
+
+    >>> round(critical_froude(), 4)
+    0.6667
+    >>> round(critical_froude(alpha=1.25), 3)
+    0.894
+    >>> round(critical_froude(gamma=0.77, theta_deg=35.0), 3)
+    0.099
+
     With s = 1/F the criterion is the quadratic (G^2 - 1) s^2 + 2 (5/2 - alpha) G s
     + (5/2 - alpha)^2 - alpha (alpha - 1) = 0; the root with 5/2 - alpha + G s >= 0 is kept.
     """
@@ -255,7 +268,21 @@ def critical_froude_root(mu: Callable[[Any, Any], Any], theta_deg: float, *, alp
     Notes
     -----
     Implements the criterion 1 - b/a > alpha + sqrt(alpha(alpha-1) + 1/F^2) (eq. 4.13). Classical
-    checks: Chezy friction gives F_c = 2, Manning 3/2 (REFERENCE §3).
+    checks: Chezy friction gives F_c = 2, Manning 3/2 (docs/physics.md, "Classical checks").
+
+    Examples
+    --------
+    Chezy friction, a wall stress C_f u^2 (scale-free, so the base state is given), is unstable
+    above F = 2 (Jeffreys 1925):
+
+    >>> import math
+    >>> cos_t = math.cos(math.radians(3.0))
+    >>> def chezy(u, h):
+    ...     return 0.01 * u**2 / (9.81 * h * cos_t)
+    >>> def base_state(F):
+    ...     return 1e-2, F * math.sqrt(9.81 * 1e-2 * cos_t)
+    >>> round(critical_froude_root(chezy, 3.0, base_state=base_state), 9)
+    2.0
     """
     al = _check_alpha(alpha)
     state = base_state or (lambda F: _base_state_from_friction(mu, theta_deg, F))
@@ -305,6 +332,13 @@ def critical_thickness_m(material: Material | str, theta_deg: float, *, alpha: f
 
     For glass beads with alpha = 1, h_c = (2/3)(sqrt(cos theta)/beta) h_stop(theta): 1.955 mm at
     29 deg and 5.64 mm at 26 deg. Returns ``None`` where every flowing layer is unstable (F_c = 0).
+
+    Examples
+    --------
+    >>> round(critical_thickness_m("glass-beads", 29.0) * 1e3, 3)
+    1.955
+    >>> round(critical_thickness_m("glass-beads", 26.0) * 1e3, 2)
+    5.64
     """
     mat = get_material(material)
     Fc = critical_froude(alpha=alpha, gamma=mat.gamma, theta_deg=theta_deg, convention=convention)
@@ -454,7 +488,7 @@ def spatial_polynomial(omega: ArrayLike, *, froude: float, a: float, b: float, a
     """Coefficients (highest power first) of the spatial dispersion relation P(k~; omega~) = 0.
 
     (i/Re) k^3 + (1/F^2 - alpha - i w/Re) k^2 + (2 alpha w + i (a - b)/F^2) k - (w^2 + i a w / F^2) = 0,
-    eq. 4.12 plus the viscous term -(i/Re) k^2 (w - k) (REFERENCE §2). Shape (..., 4).
+    eq. 4.12 plus the viscous term -(i/Re) k^2 (w - k) (docs/physics.md, "Viscous term"). Shape (..., 4).
     """
     w = np.asarray(omega, dtype=np.float64)
     F2 = froude * froude
@@ -689,7 +723,7 @@ def spatial_branch(omega: ArrayLike, *, froude: float, a: float, b: float, alpha
 
     Notes
     -----
-    The branch is the continuation of k~ = omega~/c0 from omega~ -> 0 (REFERENCE §2). Inviscid roots
+    The branch is the continuation of k~ = omega~/c0 from omega~ -> 0 (docs/physics.md). Inviscid roots
     use the cancellation-free formula, regular at F = 1 where Appendix A divides by zero. In the
     viscous model at realistic Re the branch joins the diffusive root ~ sqrt(i Re omega~) at high
     frequency, where v_phi grows without bound.
@@ -791,10 +825,20 @@ def dispersion(state: FlowState, frequency_hz: ArrayLike) -> DispersionCurve:
 
 
 def cutoff_frequency_hz(state: FlowState) -> float | None:
-    """Viscous cutoff frequency f_c [Hz] where sigma = 0, in closed form (REFERENCE §2).
+    """Viscous cutoff frequency f_c [Hz] where sigma = 0, in closed form (docs/physics.md, "Cutoff").
 
     Neutral waves travel at c+~; k~_c^2 = a (c0 - c+) Re / (F^2 (c+ - 1)) and omega~_c = c+ k~_c.
     Returns ``None`` for the inviscid model (no cutoff) and for a stable flow (c0 <= c+).
+
+    Examples
+    --------
+    Glass beads at 29 deg, F = 1.02 (the paper measured about 7 Hz):
+
+    >>> state = flow_state("glass-beads", 29.0, froude=1.02)
+    >>> round(cutoff_frequency_hz(state), 2)
+    8.37
+    >>> cutoff_frequency_hz(flow_state("glass-beads", 29.0, froude=1.02, model="inviscid")) is None
+    True
     """
     if state.model == "inviscid" or not state.unstable:
         return None
