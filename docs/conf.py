@@ -16,7 +16,7 @@ import granchute  # noqa: E402
 
 project = "granchute"
 author = "the granchute developers"
-copyright = "2026, the granchute developers"  # noqa: A001 - Sphinx's name
+copyright = "2026, the granchute developers"
 release = version = granchute.__version__
 
 extensions = [
@@ -53,7 +53,7 @@ _OPTIONAL_MODULES = ("granchute.calibration",)
 _BLOCK = re.compile(r"<!-- module: (?P<name>[\w.]+) -->.*?<!-- /module -->", re.S)
 
 
-def _drop_missing_modules(app, docname, source):  # noqa: ANN001 - Sphinx's event signature
+def _drop_missing_modules(app, docname, source):
     if docname != "api":
         return
 
@@ -74,7 +74,7 @@ def _escape_bars(line: str) -> str:
     return "``".join(parts)
 
 
-def _plain_text_bars(app, what, name, obj, options, lines):  # noqa: ANN001 - Sphinx's event signature
+def _plain_text_bars(app, what, name, obj, options, lines):  # noqa: PLR0917 - Sphinx's event signature
     """granchute's docstrings use no reST substitutions; a bar is a bar (|u|, |residual|), not |subst|.
 
     Lines of literal blocks (an indented block after a paragraph ending in ``::``) are left alone.
@@ -91,6 +91,6 @@ def _plain_text_bars(app, what, name, obj, options, lines):  # noqa: ANN001 - Sp
         lines[i] = _escape_bars(line)
 
 
-def setup(app):  # noqa: ANN001, ANN201
+def setup(app):
     app.connect("source-read", _drop_missing_modules)
     app.connect("autodoc-process-docstring", _plain_text_bars, priority=400)
