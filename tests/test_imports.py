@@ -16,7 +16,8 @@ SIMULATOR = ("chute", "scene", "optics")
 # analysis side may read a named material's L_a from the materials table (not the simulator).
 ALLOWED = {
     "materials": set(),
-    "theory": {"materials"},
+    "theory": {"materials", "_theory_branches"},
+    "_theory_branches": set(),
     "recording": set(),
     "optics": {"recording", "materials"},
     "chute": {"theory", "materials", "chute"},
@@ -30,7 +31,7 @@ ALLOWED = {
     "planner": {"campaign", "threshold", "theory", "materials", "scene"},
     "report": {"plots", "campaign", "dispersion", "threshold", "signal", "recording", "theory", "materials"},
 }
-FREE = {"errors", "_fileio", "__init__", "__main__", "cli", "_cli_analyze"}
+FREE = {"errors", "_fileio", "_numerics", "__init__", "__main__", "cli", "_cli_analyze"}
 
 
 def _module_files():

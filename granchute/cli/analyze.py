@@ -1,0 +1,147 @@
+"""``granchute analyze RECORDING... [--json] [-o TABLE.csv]``: the signal chain on recordings.
+
+Only argparse is imported at start-up; the signal chain is imported when the command runs (and
+never the simulator).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import TYPE_CHECKING, Any
+
+from granchute.cli._common import Command, float_list, print_json
+
+if TYPE_CHECKING:  # pragma: no cover - the library is imported when the command runs
+    from granchute.dispersion import DispersionTable
+
+__all__ = ["COMMAND", "PROBE_SEPARATOR", "add_arguments", "csv_columns", "run"]
+
+PROBE_SEPARATOR = ","
+"""Separator of ``probe_indices`` in a CSV cell, as in the campaign's run table (``"0,2"``)."""
+
+
+def _positive_int(text: str, flag: str = "--harmonics") -> int:
+    """argparse type: an integer >= 1 (a usage error, exit 2, otherwise)."""
+    try:
+        v = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{flag} {text!r}: give a positive integer") from exc
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{flag} {v}: give a positive integer")
+    return v
+
+
+def _block(text: str) -> int | str:
+    return "auto" if text == "auto" else _positive_int(text, "--block")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``granchute analyze`` (docs/cli.md)."""
+    p.add_argument("recordings", nargs="+", metavar="RECORDING", help="recording files (.npz, .csv, .tdms, .mat, .h5)")
+    p.add_argument("--la-mm", type=float, help="attenuation length L_a [mm] (else from the file or its material)")
+    p.add_argument("--forcing-hz", type=float, help="forcing frequency [Hz] (else from the file, else estimated)")
+    p.add_argument("--harmonics", type=_positive_int, default=10, metavar="K", help="harmonics to extract (default 10)")
+    p.add_argument("--probe-x-m", type=float_list, metavar="X1,X2,...", help="probe positions [m]")
+    p.add_argument("--dark-counts", type=float_list, metavar="D[,D2,...]", help="dark level, one or one per probe")
+    p.add_argument("--fs-hz", type=float, help="sampling rate [Hz] (for files without one)")
+    p.add_argument("--speed-guess-m-s", type=float, help="phase-velocity guess for the cycle count [m/s]")
+    p.add_argument("--method", choices=("lsq", "fft"), default="lsq", help="harmonic extraction (default lsq)")
+    p.add_argument("--block", type=_block, default="auto", help="counts averaged before the log (default auto)")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.add_argument("-o", "--output", metavar="TABLE.csv", help="write the dispersion table as CSV (atomically)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Analyse every recording and print (or write) the results; returns the exit status."""
+    from granchute.dispersion import analyze_file
+
+    dark: Any = None
+    if args.dark_counts:
+        dark = args.dark_counts[0] if len(args.dark_counts) == 1 else args.dark_counts
+    overrides = {"la_m": None if args.la_mm is None else args.la_mm * 1e-3, "forcing_hz": args.forcing_hz,
+                 "probe_x_m": args.probe_x_m, "dark_counts": dark, "fs_hz": args.fs_hz}
+    tables = [analyze_file(path, harmonics=args.harmonics, method=args.method,
+                           speed_guess_m_s=args.speed_guess_m_s, block=args.block, **overrides)
+              for path in args.recordings]
+    rows = [r for t in tables for r in t.to_dict()]
+    warns = [w for t in tables for w in t.warnings]
+    recs = [_recording_info(t) for t in tables]
+    if args.output:
+        _write_csv(args.output, rows)
+    if args.json:
+        probes = [p for t in tables for p in t.probes()]
+        print_json({"recordings": recs, "dispersion": rows, "probes": probes, "warnings": warns})
+        return 0
+    for t, info in zip(tables, recs, strict=True):
+        _print_table(t, info)
+    for w in warns:
+        print(f"warning: {w}", file=sys.stderr)
+    return 0
+
+
+def _recording_info(t: DispersionTable) -> dict[str, Any]:
+    """The ``recordings`` entry of the JSON document: how one recording was analysed."""
+    return {"recording": t.recording, "forcing_hz": t.extra.get("forcing_hz"),
+            "forcing_hz_source": t.forcing_hz_source, "block": t.extra.get("block"),
+            "harmonics": int(t.harmonics.harmonic.size), "extraction": t.harmonics.method,
+            "n_nonpositive": t.extra.get("n_nonpositive"), "n_saturated": t.extra.get("n_saturated")}
+
+
+def _fmt(v: Any, spec: str) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    return format(v, spec)
+
+
+def _print_table(t: DispersionTable, info: dict[str, Any]) -> None:
+    """One recording's dispersion table as aligned text on stdout."""
+    out = sys.stdout.write
+    out(f"granchute analyze: {t.recording}: f0 = {info['forcing_hz']:.6g} Hz ({info['forcing_hz_source']}), "
+        f"{info['harmonics']} harmonics by {info['extraction']}, block {info['block']}\n")
+    out(f"  {'k':>2} {'f [Hz]':>8} {'probes':>8} {'kind':>4}  {'sigma [1/m]':>22}  {'v_phi [m/s]':>24}  "
+        f"cycles (margin)\n")
+    for r in t.to_dict():
+        sig = f"{_fmt(r['sigma_per_m'], '.4f')} ± {_fmt(r['sigma_err_per_m'], '.2g')}"
+        v = f"{_fmt(r['phase_velocity_m_s'], '.5f')} ± {_fmt(r['phase_velocity_err_m_s'], '.2g')}"
+        res = "unresolved" if r["cycle_resolution"] is None else (
+            f"{r['cycle_resolution']} ({_fmt(r['cycle_margin'], '.2f')})")
+        pr = "-".join(str(i) for i in r["probe_indices"])  # on screen "0-2"; in a CSV cell PROBE_SEPARATOR
+        out(f"  {r['harmonic']:>2} {r['frequency_hz']:>8.4g} {pr:>8} {r['method']:>4}  {sig:>22}  {v:>24}  "
+            f"{res}\n")
+
+
+def csv_columns() -> tuple[str, ...]:
+    """Columns of ``analyze -o TABLE.csv``: ``recording``, then the fields of a dispersion entry, in order."""
+    from dataclasses import fields
+
+    from granchute.dispersion import DispersionEntry
+
+    return ("recording", *(f.name for f in fields(DispersionEntry)))
+
+
+def _csv_cell(column: str, v: Any) -> Any:
+    if column == "probe_indices":
+        return PROBE_SEPARATOR.join(str(i) for i in (v or ()))
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return ""
+    return v
+
+
+def _write_csv(path: str, rows: list[dict[str, Any]]) -> None:
+    import csv
+    import io
+
+    from granchute._fileio import atomic_write_text
+
+    columns = csv_columns()
+    buf = io.StringIO()
+    wr = csv.writer(buf, lineterminator="\n")
+    wr.writerow(columns)
+    wr.writerows([_csv_cell(c, r.get(c)) for c in columns] for r in rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+COMMAND = Command("analyze", "recordings -> harmonics -> growth rate and phase velocity per harmonic",
+                  add_arguments, run)

@@ -1,0 +1,31 @@
+"""``granchute report SOURCE... -o FIGDIR``: figures and tables of campaigns or recordings."""
+
+from __future__ import annotations
+
+import argparse
+
+from granchute.cli._common import Command
+
+__all__ = ["COMMAND"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``granchute report`` (docs/cli.md)."""
+    p.add_argument("sources", nargs="+", metavar="OUTDIR_OR_RECORDING",
+                   help="campaign folders (from `granchute campaign -o`) or recording files")
+    p.add_argument("-o", "--outdir", required=True, metavar="FIGDIR", help="folder for the figures and tables")
+    p.add_argument("--pdf", action="store_true", help="write PDF beside each PNG")
+    p.add_argument("--speed-guess-m-s", type=float, help="phase-velocity guess for the recordings' cycle counts")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the report and print the path of every file written."""
+    from granchute.report import write_report
+
+    opts = {} if args.speed_guess_m_s is None else {"speed_guess_m_s": args.speed_guess_m_s}
+    for path in write_report(args.sources, args.outdir, pdf=args.pdf, **opts):
+        print(path)
+    return 0
+
+
+COMMAND = Command("report", "figures and tables of a campaign or of recordings", add_arguments, run)
