@@ -1,4 +1,4 @@
-"""`granchute theory`: the DESIGN.md contract, exit codes and one-line errors."""
+"""`granchute theory`: the JSON document of docs/cli.md, exit codes and one-line errors."""
 
 import json
 import subprocess
@@ -23,6 +23,17 @@ def test_theory_json_contract(capsys):
     assert out["critical_froude"] == pytest.approx(2 / 3)
     freqs = [row["frequency_hz"] for row in out["dispersion"]]
     assert freqs[0] == 0.5 and freqs[-1] == 20.0 and len(freqs) == 40
+
+
+def test_theory_json_is_the_library_summary(capsys):
+    from granchute import theory
+
+    assert main(["theory", "--material", "sand", "--theta-deg", "34", "--froude", "0.8", "--convention",
+                 "gray-edwards", "--frequencies-hz", "1,3", "--json"]) == 0
+    state = theory.flow_state("sand", 34.0, froude=0.8, convention="gray-edwards")
+    doc = theory.stability_summary(state, [1.0, 3.0], convention="gray-edwards").to_dict()
+    assert json.loads(capsys.readouterr().out) == json.loads(json.dumps(doc))
+    assert doc["velocity_convention"] == "gray-edwards" and doc["material"] == "sand"
 
 
 def test_theory_inviscid_and_stable_have_null_cutoff(capsys):

@@ -1,19 +1,17 @@
 """What every ``granchute`` command shares: the command record, argument types, JSON output, the
 global options and logging, and the mapping of errors to exit statuses.
 
-Only the standard library is imported here, so that ``granchute --help`` stays fast.
+Only argparse, os and sys are imported at start-up (json and logging when they are used), so that
+``import granchute.cli`` and ``granchute --help`` stay fast.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import logging
 import os
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 __all__ = [
     "EXIT_BROKEN_PIPE",
@@ -39,8 +37,7 @@ EXIT_INTERRUPTED = 130  # 128 + SIGINT
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE: the reader of stdout left (``granchute ... | head``)
 
 
-@dataclass(frozen=True)
-class Command:
+class Command(NamedTuple):
     """A subcommand: its name, one-line help, argument builder and runner."""
 
     name: str
@@ -63,6 +60,8 @@ def float_list(text: str) -> list[float]:
 
 def print_json(obj: Any) -> None:
     """One JSON document on stdout; never NaN or Infinity tokens."""
+    import json
+
     from granchute._fileio import json_safe
 
     sys.stdout.write(json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
@@ -81,6 +80,8 @@ def add_global_options(parser: argparse.ArgumentParser, *, on_subcommand: bool =
 
 def configure_logging(*, debug: bool, verbose: bool) -> None:
     """Log granchute's messages to stderr: DEBUG with ``--debug``, INFO with ``-v``, else WARNING."""
+    import logging
+
     level = logging.DEBUG if debug else (logging.INFO if verbose else logging.WARNING)
     logging.basicConfig(level=level, format="granchute: %(message)s", stream=sys.stderr)
 
