@@ -46,7 +46,7 @@ RESULT_TYPES = {"theory", "recording", "calibration", "signal", "dispersion", "t
 
 ANALYSIS = ("recording", "calibration", "signal", "dispersion", "threshold", "rheology")
 SIMULATOR = ("chute", "scene", "optics")
-ALIASES = {"_cli_analyze": "cli", "__main__": "cli"}
+ALIASES = {"_cli_analyze": "cli", "__main__": "cli", "_theory_branches": "theory"}
 """Modules that belong to another one's job."""
 
 
