@@ -73,10 +73,11 @@ def run(args: argparse.Namespace) -> int:
     rows = [r for t in tables for r in t.to_dict()]
     probes = [p for t in tables for p in t.probes()]
     warns = [w for t in tables for w in t.warnings]
-    recs = [{"recording": t.recording, "forcing_hz": t.extra.get("forcing_hz"),
-             "forcing_hz_source": t.forcing_hz_source, "block": t.extra.get("block"),
+    recs = [{"recording": t.recording, "forcing_hz": t.forcing_hz,
+             "forcing_hz_source": t.forcing_hz_source, "block": t.block,
              "harmonics": int(t.harmonics.harmonic.size), "extraction": t.harmonics.method,
-             "n_nonpositive": t.extra.get("n_nonpositive"), "n_saturated": t.extra.get("n_saturated")}
+             "n_nonpositive": None if t.n_nonpositive is None else list(t.n_nonpositive),
+             "n_saturated": None if t.n_saturated is None else list(t.n_saturated)}
             for t in tables]
     if args.output:
         _write_csv(args.output, rows)

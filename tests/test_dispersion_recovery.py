@@ -32,6 +32,9 @@ def test_recovers_planted_sigma_and_phase_velocity(x):
     rec = _planted(x)
     assert rec.intensity.dtype == np.int16
     tab = dispersion.analyze_recording(rec, harmonics=4)
+    assert tab.forcing_hz == rec.forcing_hz == 5.0 and tab.forcing_hz_source == "given"
+    assert isinstance(tab.block, int) and tab.block >= 1
+    assert tab.n_nonpositive == tab.n_saturated == (0,) * len(x)
     truth = {h["harmonic"]: h for h in rec.truth()["harmonics"]}
     assert {e.harmonic for e in tab.entries} == {1, 2, 3, 4}
     far = [e for e in tab.entries if e.method == "pair" and e.probe_indices == (0, len(x) - 1)]

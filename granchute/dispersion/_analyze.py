@@ -1,0 +1,172 @@
+"""The whole analysis chain on one recording or file: counts → δh → harmonics → σ(f), v_φ(f)."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, Any, Literal
+
+from numpy.typing import NDArray
+
+from granchute.dispersion._fit import dispersion_from_probes
+from granchute.dispersion._table import DispersionTable
+from granchute.errors import DataQualityWarning, OptionError, RecordingError
+from granchute.signal import (
+    DEFAULT_METHOD,
+    DeltaH,
+    estimate_forcing_hz,
+    extract_harmonics,
+    recording_to_dh,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    from granchute.recording import Recording
+
+__all__ = ["analyze_file", "analyze_recording"]
+
+EXTRACTION_METHODS = ("lsq", "fft")
+"""Harmonic extractions of :func:`granchute.signal.extract_harmonics` (docs/signal.md)."""
+
+
+def _attenuation_length(rec: Recording, warns: list[str]) -> float | None:
+    """L_a [m] from the recording, else from its named material, else None (with a warning)."""
+    la: float | None = rec.la_m
+    if la is None and rec.material is not None:
+        from granchute.materials import get_material
+
+        try:
+            la = get_material(rec.material).la_m
+        except Exception as exc:  # an unknown material name only loses L_a
+            warns.append(f"{rec.source}: material {rec.material!r} is unknown ({exc}); L_a not taken from it")
+    if la is None:
+        warns.append(f"{rec.source or 'recording'}: L_a is unknown (no --la-mm, no la_m in the file, no material): "
+                     f"amplitudes in metres are null; σ and v_φ do not need it")
+    return la
+
+
+def _forcing_hz(rec: Recording, dh: DeltaH, harmonics: int, warns: list[str]) -> tuple[float, str]:
+    """(f0 [Hz], "given" or "estimated"): the recording's forcing frequency, else estimated from δh."""
+    if rec.forcing_hz is not None:
+        return rec.forcing_hz, "given"
+    est = estimate_forcing_hz(dh, harmonics=harmonics)
+    warns.append(f"{rec.source or 'recording'}: forcing frequency estimated from the data: "
+                 f"{est.frequency_hz:.6f} ± {est.frequency_err_hz:.2g} Hz (give --forcing-hz to fix it)")
+    return est.frequency_hz, "estimated"
+
+
+def _harmonics_below_nyquist(rec: Recording, dh: DeltaH, f0: float, harmonics: int, warns: list[str]) -> int:
+    """The number of harmonics of f0 to analyse: at most ``harmonics``, all below the Nyquist frequency."""
+    K = int(harmonics)
+    kmax = math.floor((dh.fs_hz / 2.0) / f0 * 0.999)
+    if K > kmax:
+        warns.append(f"{rec.source or 'recording'}: only {kmax} harmonics of {f0:g} Hz lie below the Nyquist "
+                     f"frequency {dh.fs_hz / 2:g} Hz; analysed {kmax}")
+        K = kmax
+    if K < 1:
+        raise RecordingError(f"{rec.source}: forcing frequency {f0:g} Hz is above the Nyquist frequency of the "
+                             f"block-averaged signal ({dh.fs_hz / 2:g} Hz); use a shorter block")
+    return K
+
+
+def analyze_recording(
+    rec: Recording,
+    *,
+    harmonics: int = 10,
+    method: Literal["lsq", "fft"] = DEFAULT_METHOD,
+    speed_guess_m_s: float | None = None,
+    block: int | Literal["auto"] = "auto",
+    margin_min: float = 0.25,
+    broadband: bool = True,
+    chunks: Iterable[NDArray[Any]] | None = None,
+    chunk_samples: int = 1 << 20,
+) -> DispersionTable:
+    """The whole chain on one recording: counts → δh → harmonics → σ(f), v_φ(f).
+
+    Uses the recording's metadata: ``forcing_hz`` (estimated and refined from the data when
+    absent), ``la_m`` (or the named ``material``'s; amplitudes are in units of L_a with a warning
+    when neither is known), ``dark_counts``, the ADC range and ``t0_s``. Harmonics above the
+    Nyquist frequency of the block-averaged signal are dropped with a warning.
+
+    Parameters
+    ----------
+    rec : Recording
+        The recording (an array or a memmap intensity; read in chunks).
+    harmonics : int, keyword-only
+        K [-].
+    method : {"lsq", "fft"}, keyword-only
+        Harmonic extraction.
+    speed_guess_m_s : float, keyword-only
+        Phase-velocity guess for the cycle count [m/s].
+    block : int or "auto", keyword-only
+        Counts averaged before the log (see :func:`granchute.signal.counts_to_dh`).
+    margin_min : float, keyword-only
+        Smallest accepted cycle margin [cycles].
+    broadband : bool, keyword-only
+        Allow the broadband cross-spectral method; False also skips the noise-correlation
+        measurement of the errors (the probes' noises are then treated as independent).
+    chunks : iterable of ndarray, keyword-only
+        Blocks of counts (n_probes, m) to read instead of ``rec.intensity`` (bounded memory);
+        ``rec`` then supplies the metadata only (see :func:`analyze_file`).
+    chunk_samples : int, keyword-only
+        Samples per probe read at a time.
+
+    Returns
+    -------
+    DispersionTable
+        With ``recording`` set to the recording's source, and ``forcing_hz``, ``forcing_hz_source``,
+        ``block``, ``n_nonpositive`` and ``n_saturated`` set.
+
+    Raises
+    ------
+    OptionError
+        For a ``method`` other than ``"lsq"`` or ``"fft"``.
+    RecordingError
+        When the forcing frequency lies above the Nyquist frequency of the block-averaged signal.
+    """
+    if method not in EXTRACTION_METHODS:
+        raise OptionError(f"method={method!r}: choose 'lsq' or 'fft'")
+    warns: list[str] = []
+    la = _attenuation_length(rec, warns)
+    if la is not None and la != rec.la_m:
+        rec = rec.with_overrides(la_m=la)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DataQualityWarning)
+        dh = recording_to_dh(rec, chunks=chunks, block=block, chunk_samples=chunk_samples)
+    warns += [str(w.message) for w in caught]
+    f0, src = _forcing_hz(rec, dh, harmonics, warns)
+    K = _harmonics_below_nyquist(rec, dh, f0, harmonics, warns)
+    H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
+    table = dispersion_from_probes(H, rec.probe_x_m, dh=dh if broadband else None,
+                                   speed_guess_m_s=speed_guess_m_s, margin_min=margin_min,
+                                   recording=rec.source)
+    return DispersionTable(entries=table.entries, x_m=table.x_m, harmonics=H, cycles=table.cycles,
+                           warnings=tuple(warns) + table.warnings, recording=rec.source,
+                           forcing_hz_source=src, forcing_hz=f0, block=dh.block,
+                           n_nonpositive=tuple(int(n) for n in dh.n_nonpositive),
+                           n_saturated=tuple(int(n) for n in dh.n_saturated))
+
+
+def analyze_file(path: str, *, chunk_samples: int = 1 << 20, **options: Any) -> DispersionTable:
+    """:func:`analyze_recording` on a file, read chunk by chunk in bounded memory.
+
+    Parameters
+    ----------
+    path : str
+        Recording file (any registered format); the name is carried in the rows as given.
+    chunk_samples : int, keyword-only
+        Samples per probe read at a time.
+    **options
+        Recording overrides (``la_m``, ``forcing_hz``, ``probe_x_m``, ``dark_counts``, ``fs_hz``;
+        None values are ignored) and :func:`analyze_recording` options (``harmonics``, ``method``,
+        ``speed_guess_m_s``, ``block``, ``margin_min``, ``broadband``).
+    """
+    from granchute.recording import iter_chunks, read_header
+
+    analysis_keys = ("harmonics", "method", "speed_guess_m_s", "block", "margin_min", "broadband")
+    opts = {k: options.pop(k) for k in analysis_keys if k in options}
+    overrides = {k: v for k, v in options.items() if v is not None}
+    header = read_header(path, **overrides)
+    meta = header.meta.with_overrides(source=str(path))
+    blocks = (blk for _, blk in iter_chunks(path, chunk_samples=chunk_samples, **overrides))
+    return analyze_recording(meta, chunks=blocks, chunk_samples=chunk_samples, **opts)

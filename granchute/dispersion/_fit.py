@@ -1,0 +1,237 @@
+"""σ(f) and v_φ(f) with their errors from every probe pair and from multi-probe fits.
+
+Forterre & Pouliquen (2003), §3.3, eqs. (3.1)–(3.2): with δh_f = a_0 e^{σx} cos(2π f (t − x/v_φ)),
+
+    σ(f) = ln(a_f(x2)/a_f(x1)) / (x2 − x1),        v_φ(f) = 2π (x2 − x1) f / (φ_f(x2) − φ_f(x1)),
+
+for every probe pair, and (their fig. 7) from exponential fits over all probes: ln a = ln a0 + σ x
+and φ = φ0 + (2π f / v_φ) x, weighted by the 1σ errors of each harmonic (docs/signal.md).
+σ never needs the cycle count; v_φ does (docs/cycles.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from granchute._numerics import weighted_least_squares
+from granchute.dispersion._cycles import CycleResolution, resolve_cycles
+from granchute.dispersion._noise import pair_error_factors
+from granchute.dispersion._table import DispersionEntry, DispersionTable
+from granchute.errors import RecordingError
+from granchute.signal import DeltaH, Harmonics
+
+__all__ = ["dispersion_from_probes"]
+
+
+@dataclass(frozen=True, eq=False)
+class _ProbeData:
+    """What every row of one table is computed from.
+
+    ``ln_amp``, ``ln_amp_err`` (relative amplitude error) and ``phase_err`` [rad] have shape
+    (n_probes, K); ``factor`` (K, n_probes, n_probes) holds the pair variance factors f_ij.
+    """
+
+    x: NDArray[np.float64]
+    order: tuple[int, ...]
+    ln_amp: NDArray[np.float64]
+    ln_amp_err: NDArray[np.float64]
+    phase_err: NDArray[np.float64]
+    factor: NDArray[np.float64]
+    cycles: CycleResolution
+    extraction: str
+
+
+def _finite(v: float | None) -> float | None:
+    return float(v) if v is not None and math.isfinite(v) else None
+
+
+def _methods(methods: Iterable[str | None]) -> str | None:
+    """The resolution methods of the probes involved, joined with "+" in first-seen order."""
+    ms = [m for m in methods if m is not None]
+    return "+".join(dict.fromkeys(ms)) or None
+
+
+def _pair_entry(d: _ProbeData, k: int, f: float, i: int, j: int, *, warns: list[str]) -> DispersionEntry:
+    """Eqs. 3.1–3.2 for probes i upstream of j, with 1σ errors scaled by √f_ij (docs/signal.md)."""
+    dx = d.x[j] - d.x[i]
+    sig = (d.ln_amp[j, k] - d.ln_amp[i, k]) / dx
+    corr = math.sqrt(d.factor[k, i, j])
+    sig_e = math.hypot(d.ln_amp_err[i, k], d.ln_amp_err[j, k]) * corr / dx
+    dphi = d.cycles.phase_rad[j, k] - d.cycles.phase_rad[i, k]
+    v = v_e = res = margin = ncyc = None
+    if math.isfinite(dphi):
+        res = _methods((d.cycles.method[i, k], d.cycles.method[j, k]))
+        margin = float(min(d.cycles.margin[i, k], d.cycles.margin[j, k]))
+        ncyc = math.floor(dphi / (2 * np.pi))
+        if dphi != 0:
+            v = 2 * np.pi * f * dx / dphi
+            v_e = abs(v) * math.hypot(d.phase_err[i, k], d.phase_err[j, k]) * corr / abs(dphi)
+        if dphi <= 0:
+            warns.append(f"harmonic {k + 1} ({f:g} Hz), probes {i}-{j}: the phase decreases "
+                         f"downstream (Δφ = {dphi:.3g} rad): an upstream-travelling wave?")
+    else:
+        warns.append(
+            f"harmonic {k + 1} ({f:g} Hz), probes {i}-{j}: the integer cycle count is unresolved "
+            f"(no safe close pair, no coherent broadband content, no speed guess); phase velocity "
+            f"is null: give --speed-guess-m-s"
+        )
+    return DispersionEntry(
+        harmonic=k + 1, frequency_hz=f, probe_indices=(i, j), method="pair", extraction=d.extraction,
+        sigma_per_m=_finite(sig), sigma_err_per_m=_finite(sig_e), phase_velocity_m_s=_finite(v) if v else None,
+        phase_velocity_err_m_s=_finite(v_e), cycle_resolution=res, cycle_margin=_finite(margin), cycles=ncyc,
+        delta_phase_rad=_finite(dphi))
+
+
+def _line_fit(x: NDArray[np.float64], y: NDArray[np.float64], e: NDArray[np.float64],
+              factor: NDArray[np.float64]) -> tuple[float, float, float]:
+    """Straight-line fit y = a + s x: (slope, 1σ error, χ²).
+
+    Weighted least squares with errors ``e``; when some pair variance factor f_ij
+    (:func:`pair_error_factor`) differs from 1, generalised least squares with
+    C_ii = e_i², C_ij = (1 − f_ij)(e_i² + e_j²)/2 (docs/signal.md).
+    """
+    design = np.column_stack([np.ones_like(x), x])
+    if np.all(factor == 1.0):
+        fit = weighted_least_squares(design, y, sigma=e)
+        return float(fit.coefficients[1]), float(fit.errors[1]), fit.chi2
+    v = e**2
+    C = (1.0 - factor) * (v[:, None] + v[None, :]) / 2.0
+    np.fill_diagonal(C, v)
+    return _gls_normal_equations(design, y, C)
+
+
+def _gls_normal_equations(design: NDArray[np.float64], y: NDArray[np.float64],
+                          C: NDArray[np.float64]) -> tuple[float, float, float]:
+    """Generalised least squares by the normal equations (Aᵀ C⁻¹ A) β = Aᵀ C⁻¹ y: (slope, 1σ error, χ²).
+
+    The eigenvalues of C are floored at 1e-6 of the largest, as in
+    :func:`granchute._numerics.weighted_least_squares`, whose whitened least-squares solve is more
+    accurate (the normal equations lose up to ~6e-10 of the slope here) but would change the
+    published numbers beyond 1e-12; kept until those are regenerated.
+    """
+    lam, U = np.linalg.eigh(C)
+    lam = np.maximum(lam, 1e-6 * float(np.max(lam)))
+    Ci = (U / lam) @ U.T
+    Fi = np.linalg.inv(design.T @ Ci @ design)
+    beta = Fi @ (design.T @ Ci @ y)
+    r = y - design @ beta
+    return float(beta[1]), float(math.sqrt(Fi[1, 1])), float(r @ Ci @ r)
+
+
+def _fit_entry(d: _ProbeData, k: int, f: float, warns: list[str]) -> DispersionEntry:
+    """The exponential fits of fig. 7 over every probe: σ from ln a(x), v_φ from the unwrapped φ(x)."""
+    lna, lna_err, pe, fac = d.ln_amp[:, k], d.ln_amp_err[:, k], d.phase_err[:, k], d.factor[k]
+    ok = np.isfinite(lna) & np.isfinite(lna_err) & (lna_err > 0)
+    sig = sig_e = chi2 = None
+    if ok.sum() >= 2:
+        sig, sig_e, chi2 = _line_fit(d.x[ok], lna[ok], lna_err[ok], fac[np.ix_(ok, ok)])
+    resolved = np.isfinite(d.cycles.phase_rad[:, k]) & (pe > 0)
+    v = v_e = res = margin = None
+    if resolved.sum() >= 3:
+        kap, kap_e, _ = _line_fit(d.x[resolved], d.cycles.phase_rad[resolved, k], pe[resolved],
+                                  fac[np.ix_(resolved, resolved)])
+        if kap > 0:
+            v = 2 * np.pi * f / kap
+            v_e = v * kap_e / kap
+        res = _methods(d.cycles.method[resolved, k])
+        margin = float(np.min(d.cycles.margin[resolved, k]))
+    else:
+        warns.append(f"harmonic {k + 1} ({f:g} Hz), fit: fewer than 3 probes have a resolved cycle count; "
+                     f"the fit's phase velocity is null")
+    return DispersionEntry(harmonic=k + 1, frequency_hz=f, probe_indices=d.order, method="fit",
+                           extraction=d.extraction, sigma_per_m=sig, sigma_err_per_m=sig_e,
+                           phase_velocity_m_s=v, phase_velocity_err_m_s=v_e, cycle_resolution=res,
+                           cycle_margin=margin, chi2=chi2)
+
+
+def _weak_harmonic_warnings(harmonics: Harmonics) -> list[str]:
+    """The harmonics' own warnings, and one per probe and harmonic whose amplitude is below 3σ."""
+    a, ae = harmonics.amplitude, harmonics.amplitude_err
+    out = list(harmonics.warnings)
+    for k in range(a.shape[1]):
+        for p in range(a.shape[0]):
+            if a[p, k] < 3 * ae[p, k]:
+                out.append(f"harmonic {k + 1} at probe {p}: amplitude below 3σ of the noise (SNR "
+                           f"{a[p, k] / ae[p, k]:.2g}); its σ and v_φ are noise-dominated")
+    return out
+
+
+def dispersion_from_probes(
+    harmonics: Harmonics,
+    x_m: ArrayLike,
+    *,
+    dh: DeltaH | ArrayLike | None = None,
+    fs_hz: float | None = None,
+    speed_guess_m_s: float | None = None,
+    margin_min: float = 0.25,
+    close_pair_premise: bool | Literal["auto"] = "auto",
+    recording: str | None = None,
+    correlated_errors: bool = True,
+    broadband: bool = True,
+) -> DispersionTable:
+    """σ(f) and v_φ(f) from every probe pair (eqs. 3.1–3.2) and from multi-probe fits (fig. 7).
+
+    Errors are 1σ, propagated from the harmonics' errors (noise around each harmonic and
+    cycle-to-cycle scatter): err(σ) = √((δa1/a1)² + (δa2/a2)²)/Δx and
+    err(v_φ)/v_φ = √(δφ1² + δφ2²)/Δφ for independent probe noises (docs/signal.md). When ``dh`` is
+    given, noise correlated between probes (broadband natural noise propagating downstream) is
+    measured from the residual spectra next to each harmonic and both errors of a pair scale by
+    √f (:func:`pair_error_factor`); the fits are then generalised least squares with the
+    covariance between probes C_ij = (1 − f_ij)(v_i + v_j)/2 that the pairs imply.
+
+    Parameters
+    ----------
+    harmonics : Harmonics
+        From :func:`granchute.signal.extract_harmonics`.
+    x_m : array_like, shape (n_probes,)
+        Probe positions [m].
+    dh, fs_hz, speed_guess_m_s, margin_min, close_pair_premise
+        Passed to :func:`resolve_cycles`.
+    recording : str, optional
+        Name carried in the rows.
+    correlated_errors : bool, keyword-only
+        Measure the noise correlation between probes from ``dh`` (default); False treats the
+        probes' noises as independent.
+    broadband : bool, keyword-only
+        Let ``dh`` fix cycle counts by the broadband cross-spectral method (default).
+
+    Returns
+    -------
+    DispersionTable
+    """
+    x = np.asarray(x_m, dtype=np.float64)
+    P, K = harmonics.complex_amplitude.shape
+    if P < 2:
+        raise RecordingError(f"{P} probe: the dispersion relation needs at least two probes")
+    if np.unique(x).size != x.size:
+        raise RecordingError(f"probe_x_m={x.tolist()} holds equal positions; give distinct probe positions")
+    cyc = resolve_cycles(harmonics, x, dh=dh if broadband else None, fs_hz=fs_hz, speed_guess_m_s=speed_guess_m_s,
+                         margin_min=margin_min, close_pair_premise=close_pair_premise)
+    warns = list(cyc.warnings)
+    if dh is not None and correlated_errors:
+        factor = pair_error_factors(dh, harmonics, x, fs_hz)
+    else:
+        factor = np.ones((K, P, P))
+    a = harmonics.amplitude
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lna = np.log(a)
+        lna_err = harmonics.amplitude_err / a
+    order = tuple(int(i) for i in np.argsort(x, kind="stable"))
+    data = _ProbeData(x=x, order=order, ln_amp=lna, ln_amp_err=lna_err, phase_err=harmonics.phase_err_rad,
+                      factor=factor, cycles=cyc, extraction=harmonics.method)
+    entries: list[DispersionEntry] = []
+    for k in range(K):
+        f = float(harmonics.frequency_hz[k])
+        for ii in range(P):
+            for jj in range(ii + 1, P):
+                entries.append(_pair_entry(data, k, f, order[ii], order[jj], warns=warns))
+        if P >= 3:
+            entries.append(_fit_entry(data, k, f, warns))
+    return DispersionTable(entries=tuple(entries), x_m=x, harmonics=harmonics, cycles=cyc,
+                           warnings=tuple(_weak_harmonic_warnings(harmonics) + warns), recording=recording)
