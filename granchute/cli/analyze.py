@@ -83,10 +83,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _recording_info(t: DispersionTable) -> dict[str, Any]:
     """The ``recordings`` entry of the JSON document: how one recording was analysed."""
-    return {"recording": t.recording, "forcing_hz": t.extra.get("forcing_hz"),
-            "forcing_hz_source": t.forcing_hz_source, "block": t.extra.get("block"),
+    return {"recording": t.recording, "forcing_hz": t.forcing_hz,
+            "forcing_hz_source": t.forcing_hz_source, "block": t.block,
             "harmonics": int(t.harmonics.harmonic.size), "extraction": t.harmonics.method,
-            "n_nonpositive": t.extra.get("n_nonpositive"), "n_saturated": t.extra.get("n_saturated")}
+            "n_nonpositive": None if t.n_nonpositive is None else list(t.n_nonpositive),
+            "n_saturated": None if t.n_saturated is None else list(t.n_saturated)}
 
 
 def _fmt(v: Any, spec: str) -> str:
