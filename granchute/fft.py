@@ -1,21 +1,23 @@
 """FFT backend of the signal chain: pyfftw with reused plans and cached wisdom, scipy.fft as fallback.
 
 Nothing happens at import: pyfftw is imported, wisdom is read and plans are built on the first
-transform that needs them. Plans (``pyfftw.FFTW`` objects) are kept per (shape, dtype) for the
-life of the process and reused; their output buffer is overwritten on each call, so every
-function here returns a copy. Wisdom is process-global in FFTW; granchute reads it once from
+transform that needs them. Wisdom is process-global in FFTW; granchute reads it once from
 ``<cache>/fftw-wisdom-<version>.txt`` and writes it back (atomically) when a new ``FFTW_MEASURE``
-plan was made. ``<cache>`` is ``$GRANCHUTE_CACHE_DIR``, else ``$XDG_CACHE_HOME/granchute``, else
-``~/.cache/granchute``.
+plan was made (``<cache>`` is :func:`granchute._runtime.cache_dir`).
+
+Threads: the first import of pyfftw, the planning and the wisdom files are serialised by one
+lock (FFTW's planner is not thread-safe). Plans (``pyfftw.FFTW`` objects, with their input and
+output buffers) are kept per thread and per (shape, dtype) for the life of the thread, so that
+threads transforming the same shape at once (Dask workers, a thread pool) never share a buffer;
+every function here returns a copy of the plan's output.
 
 The backend is pyfftw when it imports, else ``scipy.fft``; ``GRANCHUTE_FFT_BACKEND=scipy`` forces
-the fallback (REFERENCE §7: threads > 1 can hang under multiprocessing, so plans use one thread
-unless ``GRANCHUTE_FFT_THREADS`` says otherwise).
+the fallback, and plans use one thread unless ``GRANCHUTE_FFT_THREADS`` says otherwise (threads
+> 1 can hang under multiprocessing; docs/performance.md, "FFT backend").
 """
 
 from __future__ import annotations
 
-import os
 import threading
 from pathlib import Path
 from typing import Any, Literal
@@ -23,22 +25,25 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from granchute import _runtime
+
 __all__ = ["backend", "cache_dir", "fast_length_below", "rfft"]
 
-_PLANS: dict[tuple[tuple[int, ...], str], Any] = {}
-_STATE: dict[str, Any] = {"pyfftw": None, "wisdom_loaded": False, "new_measure_plans": 0}
-_LOCK = threading.Lock()
+_STATE: dict[str, Any] = {"pyfftw": None, "wisdom_loaded": False}
+_LOCK = threading.RLock()
+"""Serialises the first import of pyfftw, planning and the wisdom file."""
+_LOCAL = threading.local()
+"""``_LOCAL.plans``: this thread's plans, keyed by (shape, dtype string)."""
 _MEASURE_MAX = 1 << 16
 """Transforms up to this length are planned with FFTW_MEASURE (cheap there, cached as wisdom)."""
 
 
 def cache_dir() -> Path:
-    """The user cache folder of granchute (created on first write, never at import)."""
-    env = os.environ.get("GRANCHUTE_CACHE_DIR")
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "granchute"
+    """The user cache folder of granchute (created on first write, never at import).
+
+    See :func:`granchute._runtime.cache_dir` (``GRANCHUTE_CACHE_DIR``).
+    """
+    return _runtime.cache_dir()
 
 
 def backend() -> Literal["pyfftw", "scipy"]:
@@ -47,15 +52,20 @@ def backend() -> Literal["pyfftw", "scipy"]:
 
 
 def _pyfftw() -> Any:
-    if _STATE["pyfftw"] is None:
-        mod: Any = False
-        if os.environ.get("GRANCHUTE_FFT_BACKEND", "").lower() != "scipy":
-            try:
-                mod = _import_pyfftw_core()
-            except ImportError:  # pragma: no cover - pyfftw is a core dependency
+    """The pyfftw module, or None for the scipy fallback; imported once, under the lock."""
+    mod = _STATE["pyfftw"]
+    if mod is None:
+        with _LOCK:
+            mod = _STATE["pyfftw"]
+            if mod is None:
                 mod = False
-        _STATE["pyfftw"] = mod
-    return _STATE["pyfftw"] or None
+                if not _runtime.fft_backend_forced_scipy():
+                    try:
+                        mod = _import_pyfftw_core()
+                    except ImportError:  # pragma: no cover - pyfftw is a core dependency
+                        mod = False
+                _STATE["pyfftw"] = mod
+    return mod or None
 
 
 def _import_pyfftw_core() -> Any:
@@ -82,8 +92,10 @@ def _import_pyfftw_core() -> Any:
     import sys
     import types
 
-    if "pyfftw" in sys.modules:
-        return sys.modules["pyfftw"]
+    if "pyfftw" in sys.modules:  # a plain import waits while another thread initialises it
+        import pyfftw
+
+        return pyfftw
     name = "pyfftw.interfaces"
     placeholder = None
     if name not in sys.modules:
@@ -134,27 +146,34 @@ def _save_wisdom(pyfftw: Any) -> None:
 
 
 def _plan(shape: tuple[int, ...], dtype: np.dtype[Any]) -> Any:
-    pyfftw = _pyfftw()
+    """This thread's ``pyfftw.FFTW`` plan for a real transform of ``shape`` along its last axis."""
+    plans: dict[tuple[tuple[int, ...], str], Any] | None = getattr(_LOCAL, "plans", None)
+    if plans is None:
+        plans = _LOCAL.plans = {}
     key = (shape, dtype.str)
+    plan = plans.get(key)
+    if plan is None:
+        plan = plans[key] = _new_plan(shape, dtype)
+    return plan
+
+
+def _new_plan(shape: tuple[int, ...], dtype: np.dtype[Any]) -> Any:
+    pyfftw = _pyfftw()
     with _LOCK:
-        plan = _PLANS.get(key)
-        if plan is None:
-            _load_wisdom(pyfftw)
-            n = shape[-1]
-            flag = "FFTW_MEASURE" if n <= _MEASURE_MAX else "FFTW_ESTIMATE"
-            a = pyfftw.empty_aligned(shape, dtype=dtype)
-            cdt = np.complex64 if dtype == np.float32 else np.complex128
-            b = pyfftw.empty_aligned((*shape[:-1], n // 2 + 1), dtype=cdt)
-            threads = int(os.environ.get("GRANCHUTE_FFT_THREADS", "1"))
-            plan = pyfftw.FFTW(a, b, axes=(-1,), flags=(flag,), threads=threads)
-            _PLANS[key] = plan
-            if flag == "FFTW_MEASURE":
-                _save_wisdom(pyfftw)
+        _load_wisdom(pyfftw)
+        n = shape[-1]
+        flag = "FFTW_MEASURE" if n <= _MEASURE_MAX else "FFTW_ESTIMATE"
+        a = pyfftw.empty_aligned(shape, dtype=dtype)
+        cdt = np.complex64 if dtype == np.float32 else np.complex128
+        b = pyfftw.empty_aligned((*shape[:-1], n // 2 + 1), dtype=cdt)
+        plan = pyfftw.FFTW(a, b, axes=(-1,), flags=(flag,), threads=_runtime.fft_threads())
+        if flag == "FFTW_MEASURE":
+            _save_wisdom(pyfftw)
     return plan
 
 
 def rfft(x: NDArray[Any]) -> NDArray[np.complexfloating[Any, Any]]:
-    """Real FFT along the last axis, unnormalised (as ``numpy.fft.rfft``).
+    """Real FFT along the last axis, unnormalised (as ``numpy.fft.rfft``); safe from any thread.
 
     Parameters
     ----------
@@ -182,7 +201,10 @@ def rfft(x: NDArray[Any]) -> NDArray[np.complexfloating[Any, Any]]:
 def fast_length_below(n: int) -> int:
     """The largest 5-smooth length (2^a 3^b 5^c) not above ``n`` (n >= 1).
 
-    A length with a large prime factor makes an FFT 20-60 times slower (REFERENCE §6).
+    A length with a large prime factor makes an FFT 20-60 times slower (docs/performance.md,
+    "FFT backend"). The same as ``scipy.fft.prev_fast_len(n, real=True)`` (checked for every n up
+    to 20000 in the tests), kept because importing ``scipy.fft`` costs about 0.18 s, which the
+    analysis chain otherwise never pays.
     """
     if n < 1:
         raise ValueError(f"n={n} must be at least 1")

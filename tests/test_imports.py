@@ -30,7 +30,7 @@ ALLOWED = {
     "planner": {"campaign", "threshold", "theory", "materials", "scene"},
     "report": {"plots", "campaign", "dispersion", "threshold", "signal", "recording", "theory", "materials"},
 }
-FREE = {"errors", "_fileio", "__init__", "__main__", "cli", "_cli_analyze"}
+FREE = {"errors", "_fileio", "_numerics", "_runtime", "__init__", "__main__", "cli", "_cli_analyze"}
 
 
 def _module_files():

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from granchute import dispersion, signal
-from granchute.errors import DataQualityWarning, RecordingError
+from granchute.errors import DataQualityWarning, OptionError, RecordingError
 
 RNG = np.random.default_rng(20030521)
 
@@ -189,7 +189,7 @@ def test_cache_sized_pieces_and_integer_dark_test_match_the_float_path(monkeypat
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DataQualityWarning)
         ref = signal.counts_to_dh(c.astype(np.float64), fs, precision="float32", **kw)
-        monkeypatch.setattr(signal, "_SUB_SAMPLES", 7 * 64 * 3)
+        monkeypatch.setattr(signal._counts, "_SUB_SAMPLES", 7 * 64 * 3)
         small = signal.counts_to_dh(c, fs, chunk_samples=10000, **kw)
     np.testing.assert_array_equal(small.n_nonpositive, ref.n_nonpositive)
     np.testing.assert_array_equal(small.n_saturated, ref.n_saturated)
@@ -200,14 +200,19 @@ def test_cache_sized_pieces_and_integer_dark_test_match_the_float_path(monkeypat
 
 
 def test_blas_thread_count_is_restored():
-    controls = signal._openblas_thread_controls()
-    before = [get() for get, _ in controls]
+    from granchute import _runtime
+
+    def counts():
+        return [lib["num_threads"] for lib in _runtime.blas_controller().info()]
+
+    before = counts()
     with signal._single_thread_blas():
-        assert all(get() == 1 for get, _ in controls)
+        assert all(n == 1 for n in counts())
         with signal._single_thread_blas():
-            assert all(get() == 1 for get, _ in controls)
-        assert all(get() == 1 for get, _ in controls)
-    assert [get() for get, _ in controls] == before
+            assert all(n == 1 for n in counts())
+        assert all(n == 1 for n in counts())
+    assert counts() == before
+
 
 def test_dark_and_saturated_samples_are_masked_counted_and_harmless():
     fs, n, f0 = 5000.0, 100000, 4.1
@@ -316,7 +321,7 @@ def test_error_messages_name_the_value():
         signal.extract_harmonics(np.zeros(1000), 100.0, 10.0, harmonics=6)
     with pytest.raises(RecordingError, match="less than one cycle"):
         signal.extract_harmonics(np.zeros(50), 100.0, 1.0, harmonics=1)
-    with pytest.raises(RecordingError, match="method"):
+    with pytest.raises(OptionError, match="method"):
         signal.extract_harmonics(np.zeros(1000), 100.0, 1.0, method="nearest")  # type: ignore[arg-type]
 
 
