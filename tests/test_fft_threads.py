@@ -60,3 +60,12 @@ print(out)
         assert p.returncode == 0, p.stderr
         assert "Traceback" not in p.stderr, p.stderr
         assert p.stdout.strip() == "['pyfftw', 'pyfftw']", p.stdout + p.stderr
+
+
+def test_fast_length_below_equals_scipy_prev_fast_len():
+    """The hand-written 5-smooth length is kept (scipy.fft costs 0.18 s to import); it must agree."""
+    import scipy.fft
+
+    assert all(fft.fast_length_below(n) == scipy.fft.prev_fast_len(n, real=True) for n in range(1, 20001))
+    for n in (40001, 6_000_000, 2**20 + 1):
+        assert fft.fast_length_below(n) == scipy.fft.prev_fast_len(n, real=True)

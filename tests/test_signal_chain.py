@@ -409,3 +409,20 @@ print("ok")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=False)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_averaged_spectrum_for_report_is_a_named_result():
+    from granchute.recording import Recording
+
+    fs, f0 = 2000.0, 5.0
+    t = np.arange(40000) / fs
+    c = np.round(100 + 10000 * np.exp(-0.05 * np.cos(2 * np.pi * f0 * t))).astype(np.int16)
+    rec = Recording(intensity=np.vstack([c, c]), fs_hz=fs, probe_x_m=np.array([0.1, 0.2]), dark_counts=100.0,
+                    forcing_hz=f0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataQualityWarning)
+        res = signal.averaged_spectrum_for_report(rec)
+    assert res.dh.shape == (2, res.t_s.size) and res.psd.shape == (2, res.frequency_hz.size)
+    assert res.x_m == [0.1, 0.2] and res.unit == "L_a"
+    t_s, _dh, _x_m, _f, psd = res  # the figure's positional arguments, in order
+    assert t_s is res.t_s and psd is res.psd
