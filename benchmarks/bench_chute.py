@@ -229,13 +229,18 @@ def profile(n: int = 2000) -> dict:
               f"{out[be]['us_per_step']:.1f} us per step at {n} cells", flush=True)
     if numba_available():
         from granchute.chute import _numba as K
+        from granchute.chute._scheme import SchemeParameters, friction_parameters, scheme_record
 
         law = FrictionLaw.from_material(GLASS_BEADS, static=False)
-        prm = np.array([law.tan1, law.tan2, law.tan3, law.L_m, law.beta, law.gamma, law.kappa, law.froude_join, 0.0])
         gp = GRAVITY_M_S2 * math.cos(math.radians(29.0))
         tt = math.tan(math.radians(29.0))
-        H, Q = np.empty(n + 4), np.empty(n + 4)
-        w = [np.empty(n + 1) for _ in range(3)] + [np.empty(n) for _ in range(2)] + [np.zeros(n + 4) for _ in range(4)]
+        prm = SchemeParameters(dx=1.0 / n, gp=gp, tan_t=tt, alpha=1.0, nu=0.0, h_dry=1e-9, base_h=st.h_m,
+                               base_q=st.h_m * st.u_m_s, limiter=4, rk3=True, trapezoidal=True, periodic=True,
+                               friction=friction_parameters(law), sponge_idx=np.zeros(0, np.int64),
+                               sponge_rate=np.zeros(0))
+        rec = scheme_record(prm)
+        W = np.zeros((K.N_WORK_ROWS, n + 4))
+        H, Q = W[11], W[12]
         z = np.zeros(2)
         K._fill(H, Q, h, q, z, z, False, True)
         reps = 2000
@@ -252,14 +257,13 @@ def profile(n: int = 2000) -> dict:
 
         qq = q.copy()
         wk = np.empty(n)
-        fr = best(lambda: K._friction(h, qq, 1e-4, gp, tt, prm, True, 1e-9, wk))
-        rhs = best(lambda: K._rhs(H, Q, 1.0 / n, gp, 1.0, 0.0, 4, 1e-9, *w))
+        fr = best(lambda: K._friction(h, qq, 1e-4, rec[0], wk))
+        rhs = best(lambda: K._rhs(H, Q, rec[0], W))
         G = np.zeros((3, 2, 2))
-        fsc = np.array([1e-5, 1.0 / n, gp, tt, 1.0, 0.0, 1e-9, st.h_m, st.h_m * st.u_m_s])
-        isc = np.array([0, 0, 0, 1, 1, 4, 1], dtype=np.int64)
-        W = np.zeros((13, n + 4))
+        rel = np.zeros(3, dtype=np.int64)
+        W2 = np.zeros((K.N_WORK_ROWS, n + 4))
         hh, qq2 = h.copy(), q.copy()
-        kern = best(lambda: K.step_packed(hh, qq2, G, fsc, isc, prm, np.zeros(0, np.int64), np.zeros(0), W))
+        kern = best(lambda: K.step(hh, qq2, 1e-5, G, rel, rec, prm.sponge_idx, prm.sponge_rate, W2))
         step = out["numba"]["us_per_step"]
         out["breakdown_us"] = {"friction_half_step": fr, "transport_stage": rhs, "kernel_step": kern,
                                "other_kernel_loops": kern - 2 * fr - 3 * rhs, "python_per_step": step - kern}

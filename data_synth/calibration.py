@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from granchute.chute.forcing import periodic_gaussian_noise
 from granchute.optics import Detector, detect
 
 __all__ = ["CalibrationData", "calibration_points"]
@@ -85,9 +86,9 @@ def calibration_points(h_m: ArrayLike, *, la_m: float, layer: Sequence[str] | st
         series = np.full(n, hk)
         if lab == "flowing" and flow_noise_mm > 0:
             f = np.fft.rfftfreq(n, 1.0 / flow_fs)
-            spec = (rng.standard_normal(f.size) + 1j * rng.standard_normal(f.size)) * ((f >= 1.0) & (f <= 50.0))
-            w = np.fft.irfft(spec, n)
-            series = series + w * (flow_noise_mm * 1e-3 / max(float(np.std(w)), 1e-300))
+            _, w = periodic_gaussian_noise(rng, ((f >= 1.0) & (f <= 50.0)).astype(np.float64), n,
+                                           rms=flow_noise_mm * 1e-3, level="std")
+            series = series + w
         rec = detect(series[None, :], flow_fs, [0.0], la_m=la_m, detector=det, seed=rng)
         c = rec.intensity[0].astype(np.float64) - float(rec.dark_counts)  # type: ignore[arg-type]
         blocks = c[: c.size // 20 * 20].reshape(20, -1).mean(axis=1)

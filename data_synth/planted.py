@@ -4,7 +4,7 @@ Each harmonic k of a forcing at f0 grows downstream as exp(σ_k x) and travels a
 
     δh_k(x, t) = A_k exp(σ_k x) cos(2π k f0 τ - φ_k - 2π k f0 x / v_φ,k),   τ = t - t0_s,
 
-the paper's convention δh_f = a_f cos(2π f t - φ_f) with φ growing downstream (DESIGN.md).
+the paper's convention δh_f = a_f cos(2π f t - φ_f) with φ growing downstream (``docs/signal.md``).
 Broadband natural noise (Gaussian, white in a band, ``noise_mm`` rms at x = 0) is propagated with
 the same dispersion relation, σ(f) and v_φ(f) at every frequency, so that its cross-spectral
 phase between probes is the phase delay 2π f Δx / v_φ(f) itself: this is what lets an analysis
@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from granchute.chute.forcing import periodic_gaussian_noise
 from granchute.errors import PhysicsDomainError
 from granchute.optics import Detector, detect
 from granchute.recording import Recording
@@ -175,10 +176,8 @@ def _propagated_noise(n: int, flow_fs_hz: float, x: NDArray[np.float64], *, rms_
     m = n + pad
     f = np.fft.rfftfreq(m, 1.0 / flow_fs_hz)
     inband = (f >= lo) & (f <= hi) & (f > 0)
-    spec = np.zeros(f.size, dtype=np.complex128)
-    spec[inband] = rng.standard_normal(int(inband.sum())) + 1j * rng.standard_normal(int(inband.sum()))
-    base = np.fft.irfft(spec, m)
-    spec *= rms_m / max(float(np.std(base)), 1e-300)
+    spec, _ = periodic_gaussian_noise(rng, inband.astype(np.float64), m, rms=rms_m, draw="weighted-bins",
+                                      level="std")
     fi = f[inband]
     s, v = np.asarray(sig_fn(fi), dtype=np.float64), np.asarray(v_fn(fi), dtype=np.float64)
     out = np.empty((x.size, n))

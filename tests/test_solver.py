@@ -20,7 +20,7 @@ from granchute.chute.solver import (
     numba_available,
     solve,
 )
-from granchute.errors import NumericalError, PhysicsDomainError
+from granchute.errors import NumericalError, OptionError, PhysicsDomainError
 from granchute.materials import GLASS_BEADS, SAND
 from granchute.theory import dispersion, flow_state, temporal_branch
 
@@ -417,9 +417,16 @@ def test_probes_record_series_only():
 def test_bad_solver_input(kwargs, match):
     st = flow_state(GLASS_BEADS, 29.0, froude=1.02, model="viscous")
     if match is None:
-        for bad in ({"cfl": 0.9}, {"limiter": "superbee"}, {"integrator": "euler"}, {"viscous_safety": 2.0}):
+        for bad in ({"cfl": 0.9}, {"viscous_safety": 2.0}):
             with pytest.raises(PhysicsDomainError):
                 SolverConfig(**bad)
+        for bad, name in (({"limiter": "superbee"}, "limiter"), ({"integrator": "euler"}, "integrator"),
+                          ({"friction_scheme": "explicit"}, "friction_scheme"), ({"backend": "cuda"}, "backend")):
+            with pytest.raises(OptionError, match=name):
+                SolverConfig(**bad)
+        with pytest.raises(OptionError, match="boundary"):
+            solve(Problem.from_state(GLASS_BEADS, st, boundary="closed"), n_cells=100, length_m=1.0, t_end_s=0.1,
+                  probe_x_m=[0.5], output_fs_hz=10.0)
         return
     args = {"n_cells": 100, "length_m": 1.0, "t_end_s": 0.1, "probe_x_m": [0.5], "output_fs_hz": 10.0} | kwargs
     with pytest.raises(PhysicsDomainError, match=match):

@@ -1,11 +1,15 @@
 # mypy: ignore-errors
 # ruff: noqa: PLR0917
-"""Optional compiled kernel of :mod:`granchute.chute.solver` (numba): one fused time step.
+"""The numba stepper of :mod:`granchute.chute.solver`: one fused, compiled time step.
 
 Imported only when the solver's ``backend`` is ``"numba"`` (or ``"auto"`` with numba installed). It
-implements exactly the numpy path's scheme (same limiters, HLL fluxes, viscous face fluxes, SSP-RK2,
-Strang-split implicit friction with the static branch, sponge), cell by cell, so that both backends
-agree to round-off; the tests check that. Install with ``pip install 'granchute[fast]'``.
+implements exactly the numpy stepper's scheme (:mod:`granchute.chute._numpy_step`: same limiters, HLL
+fluxes, viscous face fluxes, SSP-RK3 / SSP-RK2, Strang-split implicit friction with the static branch,
+sponge), cell by cell, so that both backends agree to round-off; the tests check that. Every kernel
+takes the scheme's parameters as one record, the fields of
+:class:`~granchute.chute._scheme.SchemeParameters` (``docs/solver.md``) in a one-element structured
+array (:func:`~granchute.chute._scheme.scheme_record`): numba reads its fields by name, and an array
+dispatches in under 1 us where the NamedTuple takes several. Install with ``pip install 'granchute[fast]'``.
 """
 
 from __future__ import annotations
@@ -15,21 +19,31 @@ import math
 import numba as nb
 import numpy as np
 
+from granchute.chute._scheme import SchemeParameters, StepResult, scheme_record, stage_times
+
 G = 9.81  # must equal granchute.materials.GRAVITY_M_S2 (checked by the solver)
 
 _JIT: dict = {"cache": True, "nogil": True, "error_model": "numpy"}
 
+# rows of the work array W (n + 4 columns): face fluxes and viscous fluxes (n + 1), tendencies and the
+# Runge-Kutta stage (n), slopes and padded fields (n + 4)
+_FH, _FQ, _GV, _DH, _DQ, _H1, _Q1, _SH, _SQ, _MH, _MQ, _H, _Q = range(13)
+N_WORK_ROWS = 13
+
+__all__ = ["N_WORK_ROWS", "NumbaStepper", "SchemeParameters", "step"]
+
 
 @nb.njit(**_JIT)
-def _mu(h, w, prm):
-    tan1, tan2, L, beta, gamma, kappa, fj = prm[0], prm[1], prm[3], prm[4], prm[5], prm[6], prm[7]
+def _mu(h, w, p):
+    """mu(h, w) and d mu / d w on the flowing law and its static interpolation (p: the scheme record)."""
+    tan1, tan2, L, beta, gamma, kappa, fj = p.tan1, p.tan2, p.L_m, p.beta, p.gamma, p.kappa, p.froude_join
     sq = math.sqrt(G * h)
     fr = w / sq
     B = beta * h / L
     D = tan2 - tan1
     s = fr + gamma
     if fj > 0.0 and fr < fj:
-        ms = _mu_static(h, prm)
+        ms = _mu_static(h, p)
         mend = tan1 + D * (fj + gamma) / (fj + gamma + B)
         r = max(fr / fj, 1e-300)
         rk = r ** kappa
@@ -38,19 +52,20 @@ def _mu(h, w, prm):
 
 
 @nb.njit(**_JIT)
-def _mu_static(h, prm):
-    tan1, tan2, tan3, L, beta, gamma, fj, static = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[7], prm[8]
-    mend = tan1 + (tan2 - tan1) * (fj + gamma) / (fj + gamma + beta * h / L)
-    if static == 0.0:
+def _mu_static(h, p):
+    """mu_s(h), the largest friction a layer at rest sustains."""
+    tan1, tan2, L, gamma, fj = p.tan1, p.tan2, p.L_m, p.gamma, p.froude_join
+    mend = tan1 + (tan2 - tan1) * (fj + gamma) / (fj + gamma + p.beta * h / L)
+    if not p.static:
         return mend
-    return max(tan3 + (tan2 - tan1) * math.exp(-h / L), mend)
+    return max(p.tan3 + (tan2 - tan1) * math.exp(-h / L), mend)
 
 
 @nb.njit(**_JIT)
-def _trapezoidal_speeds(h, q, tau, tan_t, prm, h_dry, w):
+def _trapezoidal_speeds(h, q, tau, tan_t, p, h_dry, w):
     """Closed-form trapezoidal speeds (FrictionLaw.trapezoidal_speed) for every cell, branch-free so that
     it vectorises; w = -1 where it leaves the cell to backward Euler (the same cases as there)."""
-    tan1, tan2, L, beta, gamma, fj = prm[0], prm[1], prm[3], prm[4], prm[5], prm[7]
+    tan1, tan2, L, beta, gamma, fj = p.tan1, p.tan2, p.L_m, p.beta, p.gamma, p.froude_join
     D = tan2 - tan1
     for i in range(h.size):
         hi_ = max(h[i], h_dry)
@@ -69,14 +84,14 @@ def _trapezoidal_speeds(h, q, tau, tan_t, prm, h_dry, w):
 
 
 @nb.njit(**_JIT)
-def _friction(h, q, s, gp, tan_t, prm, cn, h_dry, wk):
-    """Friction half step in place; wk is scratch of h.size."""
-    tau = s * gp
-    tan1, tan2, tan3 = prm[0], prm[1], prm[2]
-    D = tan2 - tan1
-    mu_s_bound = max(tan3 + D, tan2)  # mu_static(h) <= this for every h
+def _friction(h, q, s, p, wk):
+    """Friction sub-step of length s in place (p: the scheme record); wk is scratch of h.size."""
+    tan_t, h_dry, cn = p.tan_t, p.h_dry, p.trapezoidal
+    tau = s * p.gp
+    D = p.tan2 - p.tan1
+    mu_s_bound = max(p.tan3 + D, p.tan2)  # mu_static(h) <= this for every h
     if cn:
-        _trapezoidal_speeds(h, q, tau, tan_t, prm, h_dry, wk)
+        _trapezoidal_speeds(h, q, tau, tan_t, p, h_dry, wk)
     for i in range(h.size):
         hi_ = h[i]
         if hi_ <= h_dry:
@@ -84,7 +99,7 @@ def _friction(h, q, s, gp, tan_t, prm, cn, h_dry, wk):
             continue
         u = q[i] / hi_
         V = u + tau * tan_t
-        if abs(V) <= tau * mu_s_bound and abs(V) <= tau * _mu_static(hi_, prm):
+        if abs(V) <= tau * mu_s_bound and abs(V) <= tau * _mu_static(hi_, p):
             q[i] = 0.0
             continue
         if cn and wk[i] > 0.0:  # trapezoidal rule on the flowing branch
@@ -95,7 +110,7 @@ def _friction(h, q, s, gp, tan_t, prm, cn, h_dry, wk):
         hi = target
         w = min(max(abs(u), 0.5 * target), target)
         for _it in range(80):
-            m1, d1 = _mu(hi_, max(w, 1e-300), prm)
+            m1, d1 = _mu(hi_, max(w, 1e-300), p)
             Gv = w - target + tau * m1
             if Gv > 0:
                 hi = w
@@ -120,6 +135,7 @@ def _koren(a, b):
 
 @nb.njit(**_JIT)
 def _slope(a, b, lim):
+    """Symmetric limited slope of limiter code lim (mc, minmod, van Leer, none)."""
     if lim == 3:  # none
         return 0.5 * (a + b)
     if a * b <= 0.0:
@@ -135,11 +151,13 @@ def _slope(a, b, lim):
 
 @nb.njit(**_JIT)
 def _vel(h, q, h_dry):
+    """u = q / h, 0 in an empty cell."""
     return q / h if h > h_dry else 0.0
 
 
 @nb.njit(**_JIT)
 def _fill(H, Q, h, q, gh, gq, rel, periodic):
+    """Padded fields with two ghost cells per side: periodic, or the inlet ghosts (gh, gq) and outflow."""
     n = h.size
     for i in range(n):
         H[i + 2] = h[i]
@@ -156,8 +174,12 @@ def _fill(H, Q, h, q, gh, gq, rel, periodic):
 
 
 @nb.njit(**_JIT)
-def _rhs(H, Q, dx, gp, alpha, nu, lim, h_dry, Fh, Fq, Gv, dh, dq, sH, sQ, mH, mQ):
-    n = dh.size
+def _rhs(H, Q, p, W):
+    """dh/dt, dq/dt of the interior into W[DH], W[DQ]; returns the mass fluxes of the first and last faces."""
+    n = H.size - 4
+    dx, gp, alpha, nu, lim, h_dry = p.dx, p.gp, p.alpha, p.nu, p.limiter, p.h_dry
+    Fh, Fq, Gv, dh, dq = W[_FH, :n + 1], W[_FQ, :n + 1], W[_GV, :n + 1], W[_DH, :n], W[_DQ, :n]
+    sH, sQ, mH, mQ = W[_SH], W[_SQ], W[_MH], W[_MQ]
     a2 = alpha * (alpha - 1.0)
     for j in range(1, n + 3):  # slopes of padded cells 1 .. n+2: s for the right face, m for the left
         aH, bH = H[j] - H[j - 1], H[j + 1] - H[j]
@@ -202,27 +224,32 @@ def _rhs(H, Q, dx, gp, alpha, nu, lim, h_dry, Fh, Fq, Gv, dh, dq, sH, sQ, mH, mQ
 
 
 @nb.njit(**_JIT)
-def step(h, q, dt, gh1, gq1, rel1, gh2, gq2, rel2, gh3, gq3, rel3, periodic, rk3, dx, gp, tan_t, alpha, nu, lim,
-         h_dry, prm, cn, sponge_idx, sponge_rate, hb, qb, H, Q, Fh, Fq, Gv, dh, dq, h1, q1, sH, sQ, mH, mQ):
+def step(h, q, dt, ghosts, relative, P, sponge_idx, sponge_rate, W):
     """One Strang step in place; returns (mass in, mass out, sponge mass, hmin, hmax, smax).
 
-    Ghost values (gh, gq, rel) are given at the stage times: t, t + dt, and t + dt/2 (SSP-RK3 only).
+    ghosts: (3, 2, 2) inlet ghost (h, q) at the stage times t, t + dt and t + dt/2 (the last for SSP-RK3
+    only), ``relative[j]``: ghost h of stage j is relative to the first cell; P: the one-element
+    :func:`~granchute.chute._scheme.scheme_record` of the SchemeParameters, whose ``sponge_idx`` and
+    ``sponge_rate`` are the next two arguments; W: (N_WORK_ROWS, n + 4) work rows.
     """
+    p = P[0]
     n = h.size
-    _friction(h, q, 0.5 * dt, gp, tan_t, prm, cn, h_dry, dh)
-    _fill(H, Q, h, q, gh1, gq1, rel1, periodic)
-    fin1, fout1 = _rhs(H, Q, dx, gp, alpha, nu, lim, h_dry, Fh, Fq, Gv, dh, dq, sH, sQ, mH, mQ)
+    dx, gp, alpha, h_dry, periodic, hb, qb = p.dx, p.gp, p.alpha, p.h_dry, p.periodic, p.base_h, p.base_q
+    H, Q, h1, q1, dh, dq = W[_H], W[_Q], W[_H1, :n], W[_Q1, :n], W[_DH, :n], W[_DQ, :n]
+    _friction(h, q, 0.5 * dt, p, dh)
+    _fill(H, Q, h, q, ghosts[0, 0], ghosts[0, 1], relative[0] != 0, periodic)
+    fin1, fout1 = _rhs(H, Q, p, W)
     for i in range(n):
         h1[i] = h[i] + dt * dh[i]
         q1[i] = q[i] + dt * dq[i]
-    _fill(H, Q, h1, q1, gh2, gq2, rel2, periodic)
-    fin2, fout2 = _rhs(H, Q, dx, gp, alpha, nu, lim, h_dry, Fh, Fq, Gv, dh, dq, sH, sQ, mH, mQ)
-    if rk3:
+    _fill(H, Q, h1, q1, ghosts[1, 0], ghosts[1, 1], relative[1] != 0, periodic)
+    fin2, fout2 = _rhs(H, Q, p, W)
+    if p.rk3:
         for i in range(n):
             h1[i] = 0.75 * h[i] + 0.25 * (h1[i] + dt * dh[i])
             q1[i] = 0.75 * q[i] + 0.25 * (q1[i] + dt * dq[i])
-        _fill(H, Q, h1, q1, gh3, gq3, rel3, periodic)
-        fin3, fout3 = _rhs(H, Q, dx, gp, alpha, nu, lim, h_dry, Fh, Fq, Gv, dh, dq, sH, sQ, mH, mQ)
+        _fill(H, Q, h1, q1, ghosts[2, 0], ghosts[2, 1], relative[2] != 0, periodic)
+        fin3, fout3 = _rhs(H, Q, p, W)
         for i in range(n):
             h[i] = h[i] / 3.0 + (2.0 / 3.0) * (h1[i] + dt * dh[i])
             q[i] = q[i] / 3.0 + (2.0 / 3.0) * (q1[i] + dt * dq[i])
@@ -242,7 +269,7 @@ def step(h, q, dt, gh1, gq1, rel1, gh2, gq2, rel2, gh3, gq3, rel3, periodic, rk3
         msp += hn - h[i]
         h[i] = hn
         q[i] = qb + (q[i] - qb) * f
-    _friction(h, q, 0.5 * dt, gp, tan_t, prm, cn, h_dry, dh)
+    _friction(h, q, 0.5 * dt, p, dh)
     hmin = np.inf
     hmax = -np.inf
     smax = 0.0
@@ -257,15 +284,35 @@ def step(h, q, dt, gh1, gq1, rel1, gh2, gq2, rel2, gh3, gq3, rel3, periodic, rk3
     return m_in, m_out, msp * dx, hmin, hmax, smax
 
 
-@nb.njit(**_JIT)
-def step_packed(h, q, G, fsc, isc, prm, sponge_idx, sponge_rate, W):
-    """:func:`step` with its arguments packed, so that a call costs a few dispatches, not forty.
+class NumbaStepper:
+    """The compiled scheme (:class:`~granchute.chute._scheme.Stepper`): updates (h, q) in place.
 
-    G: (3, 2, 2) ghost (h, q) at the three stage times; fsc = [dt, dx, gp, tan_t, alpha, nu, h_dry, hb, qb];
-    isc = [rel1, rel2, rel3, periodic, rk3, limiter code, trapezoidal]; W: (13, n + 4) work rows.
+    Parameters
+    ----------
+    params : SchemeParameters
+        Grid, slope, base state and options.
+    inflow : Inflow or None
+        Inlet ghosts (None: periodic).
+    n_cells : int
+        Interior cells.
     """
-    n = h.size
-    return step(h, q, fsc[0], G[0, 0], G[0, 1], isc[0] != 0, G[1, 0], G[1, 1], isc[1] != 0, G[2, 0], G[2, 1],
-                isc[2] != 0, isc[3] != 0, isc[4] != 0, fsc[1], fsc[2], fsc[3], fsc[4], fsc[5], isc[5], fsc[6],
-                prm, isc[6] != 0, sponge_idx, sponge_rate, fsc[7], fsc[8], W[11], W[12], W[0, :n + 1],
-                W[1, :n + 1], W[2, :n + 1], W[3, :n], W[4, :n], W[5, :n], W[6, :n], W[7], W[8], W[9], W[10])
+
+    def __init__(self, params: SchemeParameters, inflow, n_cells: int):
+        self.p = params
+        self.record = scheme_record(params)
+        self.inflow = inflow
+        self.work = np.zeros((N_WORK_ROWS, n_cells + 4))
+        self.ghosts = np.zeros((3, 2, 2))
+        self.relative = np.zeros(3, dtype=np.int64)
+
+    def step(self, h, q, t: float, dt: float) -> StepResult:
+        """Advance (h, q) in place from t to t + dt."""
+        if self.inflow is not None:
+            for j, ts in enumerate(stage_times(t, dt, self.p.rk3)):
+                gh, gq, rel = self.inflow.ghost_values(ts)
+                self.ghosts[j, 0] = gh
+                self.ghosts[j, 1] = gq
+                self.relative[j] = int(rel)
+        m_in, m_out, m_sponge, h_min, h_max, s_max = step(
+            h, q, dt, self.ghosts, self.relative, self.record, self.p.sponge_idx, self.p.sponge_rate, self.work)
+        return StepResult(h, q, m_in, m_out, m_sponge, h_min, h_max, s_max)

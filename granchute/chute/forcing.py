@@ -5,7 +5,7 @@ The forcing is described by the thickness perturbation it imposes at the nozzle,
 
     dh(0, t) = sum_n Re[c_n exp(-i n w0 t)] = sum_n |c_n| cos(n w0 t - arg c_n),   w0 = 2 pi f0,
 
-with the phase convention of DESIGN.md (dh_f = a_f cos(2 pi f t - phi_f)) and the perturbation
+with the phase convention of ``docs/signal.md`` (dh_f = a_f cos(2 pi f t - phi_f)) and the perturbation
 convention exp i(k x - w t) of :mod:`granchute.theory`. ``amplitude_m`` is always |c_1|, the amplitude
 of the fundamental of dh at the nozzle (the scene's ``amplitude_mm``). The mean (n = 0) is removed: the
 base state keeps the requested thickness.
@@ -51,6 +51,7 @@ __all__ = [
     "air_jet",
     "make_forcing",
     "natural_noise",
+    "periodic_gaussian_noise",
     "sine",
     "user_waveform",
 ]
@@ -364,9 +365,55 @@ def natural_noise(rms_m: float, *, duration_s: float, fs_hz: float, seed: int | 
     else:
         power = {"white": 0.0, "pink": 1.0, "red": 2.0}[spectrum]
         S[inband] = freqs[inband] ** (-power)
-    rng = np.random.default_rng(seed)
-    z = (rng.standard_normal(freqs.size) + 1j * rng.standard_normal(freqs.size)) * np.sqrt(S)
-    x: FloatArray = np.fft.irfft(z, n)
-    cur = float(np.sqrt(np.mean(x * x)))
-    x = x * (rms / cur) if cur > 0 else x
+    _, x = periodic_gaussian_noise(np.random.default_rng(seed), np.sqrt(S), n, rms=rms)
     return NoiseSignal(samples_m=x, fs_hz=float(fs_hz), rms_m=rms)
+
+
+def periodic_gaussian_noise(rng: np.random.Generator, weight: ArrayLike, n: int, *, rms: float,
+                            draw: Literal["every-bin", "weighted-bins"] = "every-bin",
+                            level: Literal["rms", "std"] = "rms") -> tuple[ComplexArray, FloatArray]:
+    """One period of Gaussian noise synthesised on the FFT bins: random phases and Rayleigh amplitudes.
+
+    The coefficients z_m = w_m (a_m + i b_m), a, b ~ N(0, 1), on the n // 2 + 1 bins of
+    ``numpy.fft.rfftfreq(n, ...)`` give the series x = irfft(z, n), periodic over its n samples; both
+    are scaled so that x has the requested level. The one noise synthesis of granchute and data_synth.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of the normal deviates.
+    weight : array_like, shape (n // 2 + 1,)
+        Spectral amplitude w_m per bin (sqrt of the PSD shape; 0 outside the band).
+    n : int
+        Samples of the period.
+    rms : float, keyword-only
+        Level of the returned series (its units: usually m).
+    draw : {"every-bin", "weighted-bins"}, keyword-only
+        Draw a and b for every bin (a, then b, n // 2 + 1 each), or only for the bins where w != 0; the
+        choice fixes which deviates a seed gives.
+    level : {"rms", "std"}, keyword-only
+        Scale to root-mean-square ``rms`` (sqrt(mean(x^2))) or to standard deviation ``rms``
+        (the mean removed; the same up to round-off when w_0 = 0).
+
+    Returns
+    -------
+    z : ndarray of complex, shape (n // 2 + 1,)
+        The scaled coefficients (numpy's rfft convention).
+    x : ndarray, shape (n,)
+        The scaled series irfft(z, n).
+    """
+    w = np.asarray(weight, dtype=np.float64)
+    z: ComplexArray
+    if draw == "every-bin":
+        z = np.asarray((rng.standard_normal(w.size) + 1j * rng.standard_normal(w.size)) * w, dtype=np.complex128)
+    else:
+        z = np.zeros(w.size, dtype=np.complex128)
+        on = w != 0
+        k = int(on.sum())
+        z[on] = (rng.standard_normal(k) + 1j * rng.standard_normal(k)) * w[on]
+    x: FloatArray = np.fft.irfft(z, n)
+    cur = float(np.sqrt(np.mean(x * x))) if level == "rms" else float(np.std(x))
+    if cur > 0:
+        scale = rms / cur
+        return z * scale, x * scale
+    return z, x

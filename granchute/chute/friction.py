@@ -1,6 +1,6 @@
 """Basal friction of the nonlinear solver: the flowing law of the material plus a static branch.
 
-Flowing branch (REFERENCE §1, derived from the velocity law of Forterre & Pouliquen 2003, eq. 6.1):
+Flowing branch (``docs/physics.md``, "Friction"; derived from the velocity law of Forterre & Pouliquen 2003, eq. 6.1):
 
     mu_dyn(h, Fr) = tan d1 + (tan d2 - tan d1) / (1 + beta h / (L (Fr + gamma))),   Fr = |u| / sqrt(g h),
 
@@ -38,7 +38,7 @@ decelerates at fixed friction and stops.
   the static threshold joins the flowing law at u = 0.
 
 At rest (u = 0) the friction is a Coulomb threshold: the layer stays at rest while |tan theta| <= mu_s(h)
-(Bouchut et al. 2003 / Mangeney et al. 2007 treatment, REFERENCE §4). The angle d3, exponent kappa and
+(Bouchut et al. 2003 / Mangeney et al. 2007 treatment; ``docs/solver.md``). The angle d3, exponent kappa and
 ``fr_min`` are material parameters (:class:`granchute.materials.Material`); when a material leaves
 ``delta3_deg`` unset, d3 = d1 + 0.11 (d2 - d1) is taken (the beads' offset).
 """
