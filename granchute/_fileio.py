@@ -11,7 +11,7 @@ import contextlib
 import math
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -104,3 +104,20 @@ def load_toml(path: str | Path, *, what: str) -> dict[str, Any]:
         raise SceneError(f"{what} file {path} is a folder; give the {what} TOML file") from exc
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{path} is not valid TOML: {exc}") from exc
+
+
+def dump_toml(doc: Mapping[str, Any]) -> str:
+    """TOML text of nested tables (tomli-w), leaving out None values: TOML has no null.
+
+    ``tomllib.loads(dump_toml(doc))`` gives ``doc`` back without its None values.
+    """
+    import tomli_w
+
+    def drop_none(obj: Any) -> Any:
+        if isinstance(obj, Mapping):
+            return {k: drop_none(v) for k, v in obj.items() if v is not None}
+        if isinstance(obj, list | tuple):
+            return [drop_none(v) for v in obj]
+        return obj
+
+    return tomli_w.dumps(drop_none(doc))

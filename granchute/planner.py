@@ -181,7 +181,7 @@ def design_campaign(material: Material | str, theta_deg: float, *, alpha: float 
     # close pair: unambiguous (below half a wavelength) at the lowest frequency, for every flow
     v_min = min(float(theory.dispersion(s, [freqs[0]]).phase_velocity_m_s[0]) for s in states)
     close = round(min(0.1, 0.4 * v_min / freqs[0]), 3)
-    # far probe: linear while A exp(sigma_max x) < 0.05 h0 (DESIGN.md, auto solver rule)
+    # far probe: linear while A exp(sigma_max x) < 0.05 h0 (the scene's auto solver rule, docs/cli.md)
     A = amplitude_mm * 1e-3
     x_far = max_length_m
     for s in states:

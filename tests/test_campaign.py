@@ -138,3 +138,43 @@ def test_cli_refuses_existing_outdir(tmp_path):
                         str(tmp_path / "x"), "--scheduler", "tcp://127.0.0.1:9"], capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 1 and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("store", ["parquet", "csv"])
+def test_resumed_campaign_gives_the_same_run_table_through_either_store(tmp_path, monkeypatch, store):
+    """Without pyarrow the runs are stored as CSV; read back, they keep their dtypes and their None values."""
+    if store == "parquet":
+        pytest.importorskip("pyarrow")
+    else:  # what the store chooses on a plain `pip install .`, without pyarrow
+        from granchute.campaign import _store
+
+        monkeypatch.setattr(_store, "default_format", lambda: "csv")
+    out = tmp_path / store
+    fresh = run_campaign(load_campaign(DOC), out, experiment=planted_run, workers=1, progress=False)
+    assert {p.suffix for p in (out / "runs").iterdir()} == {f".{store}"}
+    for p in sorted((out / "runs").iterdir())[::2]:
+        p.unlink()  # half the runs are read back, half run again
+    resumed = run_campaign(load_campaign(DOC), out, resume=True, experiment=planted_run, workers=1, progress=False)
+    runs = resumed.runs.drop(columns="compute_s")
+    pd.testing.assert_frame_equal(runs, fresh.runs.drop(columns="compute_s"))
+    assert runs["recording"].map(lambda v: v is None).all()
+    assert runs["speed_guess_source"].isin(["sweep", "theory"]).all() and runs["probe_indices"].eq("0,1,2").all()
+    assert runs["recording"].dtype == object and runs["sigma_per_m"].dtype == "float64"
+    assert runs["run"].dtype == "int64" and runs["sweep_h_mm"].isna().all()
+
+
+def test_csv_and_parquet_stores_read_back_the_same_table(tmp_path):
+    pytest.importorskip("pyarrow")
+    from granchute.campaign import RunStore
+
+    df = run_campaign(load_campaign(DOC), tmp_path / "o", experiment=planted_run, workers=1, progress=False).runs
+    df = df[df["run"] == 0].assign(warnings="", cycles=pd.array([None], dtype="Int64"), flow_path=None)
+    back = {}
+    for fmt in ("parquet", "csv"):
+        store = RunStore(tmp_path / fmt, fmt=fmt)
+        store.dir.mkdir(parents=True)
+        store.write(0, df)
+        back[fmt] = store.done()[0]
+    pd.testing.assert_frame_equal(back["csv"], back["parquet"])
+    pd.testing.assert_frame_equal(back["csv"], df.reset_index(drop=True))
+    assert back["csv"]["warnings"].iloc[0] == "" and back["csv"]["flow_path"].iloc[0] is None

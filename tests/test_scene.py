@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from granchute import scene as scene_mod
+from granchute._fileio import dump_toml
 from granchute.chute import solver as solver_mod
 from granchute.cli import main
-from granchute.errors import SceneError
+from granchute.errors import OptionError, SceneError
 from granchute.recording import read_recording
 from granchute.theory import dispersion
 
@@ -182,3 +183,23 @@ def test_a_nonlinear_scene_slower_than_the_slowest_steady_flow_is_refused_at_pla
     assert scene_mod.plan(scene_mod.load_scene(doc)).path == "nonlinear"
     doc["flow"].update(static_branch=True, solver="linear")  # the linear theory has no static branch
     assert scene_mod.plan(scene_mod.load_scene(doc)).path == "linear"
+
+
+def test_the_schema_table_drives_reading_writing_and_overrides():
+    doc = tables(flow__dx_mm=0.7, forcing__noise_mm=0.0003, forcing__waveform="sine", forcing__phase_rad=0.2,
+                 record__flow_fs_hz=1000.0, forcing__amplitude_mm=0.05)
+    sc = scene_mod.load_scene(doc)
+    for written in (sc.to_dict(), tomllib.loads(dump_toml(sc.to_dict()))):
+        again = scene_mod.load_scene(written)
+        for f in scene_mod.Scene.__dataclass_fields__:
+            assert getattr(again, f) == getattr(sc, f), f  # bit for bit, mm keys included
+    assert {(k.table, k.key) for k in scene_mod.SCENE_KEYS} >= {(t, k) for t in doc for k in doc[t]}
+    with pytest.raises(SceneError, match="froude=-1.0 must be positive"):
+        sc.with_overrides(froude=-1.0)
+    with pytest.raises(OptionError, match="unknown scene keys"):
+        scene_mod.load_scene(doc, colour="red")
+    base = {k: v for k, v in doc.items()}
+    base["flow"] = {"material": "glass-beads"}
+    assert scene_mod.load_scene(base, theta_deg=29.0, froude=1.0).froude == 1.0  # a campaign's base scene
+    with pytest.raises(SceneError, match=r"\[flow\] needs theta_deg"):
+        scene_mod.load_scene(base, froude=1.0)

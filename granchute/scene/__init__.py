@@ -1,6 +1,6 @@
 """Scenes: a virtual experiment described in TOML, planned into only the stages it needs, then run.
 
-A scene (DESIGN.md, "Scene TOML") names the flow, the forcing, the probes, the record and the detector::
+A scene (`docs/cli.md`, "Scene TOML") names the flow, the forcing, the probes, the record and the detector::
 
     [flow]
     material = "glass-beads"      # or "sand", or a [flow.material] table
@@ -36,7 +36,6 @@ per harmonic and the scene itself.
 
 from __future__ import annotations
 
-import copy
 import json
 import logging
 import math
@@ -48,21 +47,33 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from granchute._fileio import load_toml
 from granchute.chute import forcing as fz
 from granchute.chute.friction import FrictionLaw
 from granchute.chute.linear import propagate, transfer
 from granchute.errors import GranchuteError, PhysicsDomainError, SceneError
-from granchute.materials import Material, get_material
+from granchute.materials import Material
+from granchute.scene._schema import (
+    SCENE_KEYS,
+    SCENE_TABLES,
+    WAVEFORM_OPTIONS,
+    SceneKey,
+    check_layout,
+    override_values,
+    read_document,
+    read_values,
+)
 
 __all__ = [
     "FLOW_PATHS",
     "LINEAR_THRESHOLD",
+    "SCENE_KEYS",
+    "SCENE_TABLES",
     "FlowPath",
     "FlowSeries",
     "GridPlan",
     "Plan",
     "Scene",
+    "SceneKey",
     "load_scene",
     "plan",
     "run_flow",
@@ -78,17 +89,7 @@ FLOW_PATHS: tuple[FlowPath, ...] = ("linear", "nonlinear")
 """Registered flow paths of a scene."""
 
 LINEAR_THRESHOLD = 0.05
-"""The default linearity rule: A exp(sigma_max x_max) < LINEAR_THRESHOLD h0 (DESIGN.md)."""
-
-_TABLES = {
-    "flow": {"material", "theta_deg", "froude", "h_mm", "velocity_m_s", "model", "alpha", "solver", "dx_mm",
-             "static_branch"},
-    "forcing": {"frequency_hz", "amplitude_mm", "waveform", "noise_mm", "noise_spectrum", "noise_band_hz",
-                "threshold", "response_hz", "n_harmonics", "phase_rad"},
-    "probes": {"x_m"},
-    "record": {"duration_s", "fs_hz", "seed", "flow_fs_hz"},
-    "detector": None,  # checked against optics.Detector
-}
+"""The default linearity rule: A exp(sigma_max x_max) < LINEAR_THRESHOLD h0 (``docs/cli.md``, "Scene TOML")."""
 
 
 # =============================================================================== scene
@@ -174,25 +175,14 @@ class Scene:
                        h_mm: float | None = None, frequency_hz: float | None = None,
                        seed: int | None = None, amplitude_mm: float | None = None,
                        solver: SolverChoice | None = None) -> Scene:
-        """A copy with per-run values replaced (for campaigns); ``froude`` and ``h_mm`` replace each other."""
-        ch: dict[str, Any] = {}
-        if theta_deg is not None:
-            ch["theta_deg"] = float(theta_deg)
-        if froude is not None and h_mm is not None:
-            raise SceneError("give froude or h_mm, not both")
-        if froude is not None:
-            ch.update(froude=float(froude), h_m=None, velocity_m_s=None)
-        if h_mm is not None:
-            ch.update(h_m=float(h_mm) * 1e-3, froude=None, velocity_m_s=None)
-        if frequency_hz is not None:
-            ch["frequency_hz"] = float(frequency_hz)
-        if seed is not None:
-            ch["seed"] = int(seed)
-        if amplitude_mm is not None:
-            ch["amplitude_m"] = float(amplitude_mm) * 1e-3
-        if solver is not None:
-            ch["solver"] = solver
-        out = replace(self, **ch)
+        """A copy with per-run values replaced (for campaigns), checked as the file's values are.
+
+        The keys are the file's (``docs/cli.md``, "Scene TOML"). ``froude`` and ``h_mm`` replace each
+        other; ``froude`` also drops a measured ``velocity_m_s``, which ``h_mm`` keeps.
+        """
+        given = {"theta_deg": theta_deg, "froude": froude, "h_mm": h_mm, "frequency_hz": frequency_hz,
+                 "seed": seed, "amplitude_mm": amplitude_mm, "solver": solver}
+        out = replace(self, **override_values({k: v for k, v in given.items() if v is not None}))
         _validate(out)
         return out
 
@@ -201,171 +191,63 @@ class Scene:
         return _flow_state(self)
 
     def to_dict(self) -> dict[str, Any]:
-        """The scene as TOML-shaped tables (SI units converted back to the file's keys)."""
-        flow: dict[str, Any] = {"material": self.material.to_dict(), "theta_deg": self.theta_deg,
-                                "model": self.model, "alpha": self.alpha, "solver": self.solver,
-                                "static_branch": self.static_branch}
-        if self.froude is not None:
-            flow["froude"] = self.froude
-        if self.h_m is not None:
-            flow["h_mm"] = self.h_m * 1e3
-        if self.velocity_m_s is not None:
-            flow["velocity_m_s"] = self.velocity_m_s
-        if self.dx_m is not None:
-            flow["dx_mm"] = self.dx_m * 1e3
-        forcing: dict[str, Any] = {"amplitude_mm": self.amplitude_m * 1e3, "waveform": self.waveform,
-                                   "noise_mm": self.noise_m * 1e3, "noise_spectrum": self.noise_spectrum,
-                                   "noise_band_hz": list(self.noise_band_hz), **self.waveform_options}
-        if self.frequency_hz is not None:
-            forcing["frequency_hz"] = self.frequency_hz
-        record: dict[str, Any] = {"duration_s": self.duration_s, "fs_hz": self.fs_hz, "seed": self.seed}
-        if self.flow_fs_hz is not None:
-            record["flow_fs_hz"] = self.flow_fs_hz
-        return {"flow": flow, "forcing": forcing, "probes": {"x_m": list(self.probe_x_m)}, "record": record,
-                "detector": dict(self.detector)}
+        """The scene as the tables of a scene file (``docs/cli.md``), in the file's units.
 
+        Keys without a value are left out; ``load_scene(scene.to_dict())`` gives the same scene.
+        """
+        tables: dict[str, dict[str, Any]] = {name: {} for name in SCENE_TABLES}
+        for spec in SCENE_KEYS:
+            if spec.attr == "waveform_options":
+                value = self.waveform_options.get(spec.key)
+            else:
+                value = getattr(self, spec.attr)
+            if value is not None:
+                tables[spec.table][spec.key] = spec.write(value)
+        tables["detector"] = dict(self.detector)
+        return tables
 
-def _flag(table: str, key: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise SceneError(f"[{table}] {key} = {value!r} must be true or false (a TOML boolean, not a string)")
-    return value
-
-
-def _num(table: str, key: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise SceneError(f"[{table}] {key}={value!r} is not a number") from exc
-    if not math.isfinite(v):
-        raise SceneError(f"[{table}] {key}={value!r} must be finite")
-    if positive and not v > 0:
-        raise SceneError(f"[{table}] {key}={v!r} must be positive")
-    if nonneg and v < 0:
-        raise SceneError(f"[{table}] {key}={v!r} must be >= 0")
-    return v
 
 
 def _validate(scene: Scene) -> None:
-    if scene.model not in ("inviscid", "viscous"):
-        raise SceneError(f"[flow] model={scene.model!r} must be \"inviscid\" or \"viscous\"")
-    if scene.solver not in ("auto", "linear", "nonlinear"):
-        raise SceneError(f"[flow] solver={scene.solver!r} must be \"auto\", \"linear\" or \"nonlinear\"")
+    """The checks that tie keys together (each key's own check is its validator)."""
     if (scene.froude is None) == (scene.h_m is None):
         raise SceneError("[flow] give exactly one of froude = F or h_mm = H (with velocity_m_s for a measured state)")
     if scene.velocity_m_s is not None and scene.h_m is None:
         raise SceneError("[flow] velocity_m_s goes with h_mm (a measured base state), not with froude")
-    if scene.waveform not in fz.WAVEFORMS or scene.waveform == "user":
-        names = sorted(k for k in fz.WAVEFORMS if k != "user")
-        raise SceneError(f"[forcing] waveform={scene.waveform!r} is unknown: use one of {names}")
     if scene.frequency_hz is None and scene.noise_m <= 0:
         raise SceneError("[forcing] needs frequency_hz (and amplitude_mm), or noise_mm > 0 for natural noise only")
-    if not scene.probe_x_m:
-        raise SceneError("[probes] x_m must list at least one position [m]")
-    if any(x < 0 for x in scene.probe_x_m):
-        raise SceneError(f"[probes] x_m={list(scene.probe_x_m)} must be >= 0 (downstream of the nozzle)")
-    if scene.noise_spectrum not in fz.NOISE_SPECTRA:
-        raise SceneError(f"[forcing] noise_spectrum={scene.noise_spectrum!r} must be one of {fz.NOISE_SPECTRA}")
+    bad = sorted(set(scene.waveform_options) - WAVEFORM_OPTIONS.get(scene.waveform, set()))
+    if bad:
+        raise SceneError(f"[forcing] keys {bad} do not apply to waveform={scene.waveform!r}")
 
 
-def load_scene(source: str | Path | Mapping[str, Any]) -> Scene:
-    """Read and validate a scene from a TOML file or from a mapping of tables.
+def load_scene(source: str | Path | Mapping[str, Any], **overrides: Any) -> Scene:
+    """Read and validate a scene from a TOML file or from a mapping of tables (``docs/cli.md``).
 
     Parameters
     ----------
     source : str, Path or mapping
         A path to a scene TOML file, or the parsed tables (``{"flow": {...}, "forcing": {...}, ...}``).
+    **overrides
+        File keys replacing the file's values, as :meth:`Scene.with_overrides` does (a campaign's
+        base scene leaves its swept keys to them).
 
     Raises
     ------
     SceneError
         For unknown tables or keys, missing keys, and out-of-range values; the message names them.
+    OptionError
+        For an override that is not a key of a scene file.
     """
-    if isinstance(source, Mapping):
-        doc: dict[str, Any] = copy.deepcopy(dict(source))
-        where = "scene"
-    else:
-        where = str(source)
-        doc = load_toml(source, what="scene")
-    unknown = sorted(set(doc) - set(_TABLES))
-    if unknown:
-        raise SceneError(f"{where}: unknown tables {unknown}; a scene has {sorted(_TABLES)}")
-    for name in ("flow", "probes", "record"):
-        if name not in doc:
-            raise SceneError(f"{where}: missing table [{name}]")
-    for name, keys in _TABLES.items():
-        tab = doc.get(name, {})
-        if not isinstance(tab, Mapping):
-            raise SceneError(f"{where}: [{name}] must be a table")
-        if keys is not None:
-            bad = sorted(set(tab) - keys)
-            if bad:
-                raise SceneError(f"{where}: unknown keys {bad} in [{name}]; known keys are {sorted(keys)}")
-    flow, frc, prb, rec = doc["flow"], doc.get("forcing", {}), doc["probes"], doc["record"]
-    det = dict(doc.get("detector", {}))
+    doc, where = read_document(source)
     try:
-        material = get_material(flow.get("material", "glass-beads"))
-    except GranchuteError as exc:
-        raise SceneError(f"{where}: [flow] material: {exc}") from exc
-    if "theta_deg" not in flow:
-        raise SceneError(f"{where}: [flow] needs theta_deg")
-    for key in ("duration_s", "fs_hz"):
-        if key not in rec:
-            raise SceneError(f"{where}: [record] needs {key}")
-    if "x_m" not in prb:
-        raise SceneError(f"{where}: [probes] needs x_m = [x1, x2, ...] in metres")
-    try:
-        xs = tuple(float(x) for x in (prb["x_m"] if isinstance(prb["x_m"], list) else [prb["x_m"]]))
-    except (TypeError, ValueError) as exc:
-        raise SceneError(f"{where}: [probes] x_m={prb['x_m']!r} must be a list of numbers") from exc
-    band = frc.get("noise_band_hz", [0.1, 30.0])
-    if not (isinstance(band, list) and len(band) == 2):
-        raise SceneError(f"{where}: [forcing] noise_band_hz={band!r} must be [low, high] in Hz")
-    opts = {k: frc[k] for k in ("threshold", "response_hz", "n_harmonics", "phase_rad") if k in frc}
-    waveform = str(frc.get("waveform", "air-jet"))
-    allowed = {"air-jet": {"threshold", "response_hz", "n_harmonics"}, "sine": {"phase_rad"}}.get(waveform, set())
-    if set(opts) - allowed:
-        raise SceneError(f"{where}: [forcing] keys {sorted(set(opts) - allowed)} do not apply to waveform={waveform!r}")
-    if "frequency_hz" in frc and "amplitude_mm" not in frc:
-        raise SceneError(f"{where}: [forcing] frequency_hz needs amplitude_mm (amplitude of the fundamental at x = 0)")
-    seed = rec.get("seed")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-        raise SceneError(f"{where}: [record] seed={seed!r} must be an integer")
-    if det:
-        from granchute.optics import Detector
-
-        known = {f.name for f in fields(Detector)}
-        bad = sorted(set(det) - known)
-        if bad:
-            raise SceneError(f"{where}: unknown keys {bad} in [detector]; known keys are {sorted(known)}")
-    scene = Scene(
-        material=material,
-        theta_deg=_num("flow", "theta_deg", flow["theta_deg"]),
-        froude=_num("flow", "froude", flow["froude"], positive=True) if "froude" in flow else None,
-        h_m=_num("flow", "h_mm", flow["h_mm"], positive=True) * 1e-3 if "h_mm" in flow else None,
-        velocity_m_s=(_num("flow", "velocity_m_s", flow["velocity_m_s"], positive=True)
-                      if "velocity_m_s" in flow else None),
-        model=flow.get("model", "viscous"),
-        alpha=_num("flow", "alpha", flow.get("alpha", 1.0)),
-        solver=flow.get("solver", "auto"),
-        dx_m=_num("flow", "dx_mm", flow["dx_mm"], positive=True) * 1e-3 if "dx_mm" in flow else None,
-        static_branch=_flag("flow", "static_branch", flow.get("static_branch", True)),
-        frequency_hz=(_num("forcing", "frequency_hz", frc["frequency_hz"], positive=True)
-                      if "frequency_hz" in frc else None),
-        amplitude_m=_num("forcing", "amplitude_mm", frc.get("amplitude_mm", 0.0), nonneg=True) * 1e-3,
-        waveform=waveform,
-        waveform_options=opts,
-        noise_m=_num("forcing", "noise_mm", frc.get("noise_mm", 0.0), nonneg=True) * 1e-3,
-        noise_spectrum=str(frc.get("noise_spectrum", "pink")),
-        noise_band_hz=(_num("forcing", "noise_band_hz", band[0], nonneg=True),
-                       _num("forcing", "noise_band_hz", band[1], positive=True)),
-        probe_x_m=xs,
-        duration_s=_num("record", "duration_s", rec["duration_s"], positive=True),
-        fs_hz=_num("record", "fs_hz", rec["fs_hz"], positive=True),
-        seed=seed,
-        flow_fs_hz=_num("record", "flow_fs_hz", rec["flow_fs_hz"], positive=True) if "flow_fs_hz" in rec else None,
-        detector=det,
-    )
-    _validate(scene)
+        check_layout(doc, set(overrides))
+        values = read_values(doc)
+        values.update(override_values(overrides))
+        scene = Scene(**values)
+        _validate(scene)
+    except SceneError as exc:
+        raise SceneError(f"{where}: {exc}") from exc
     return scene
 
 
@@ -472,9 +354,10 @@ def plan(scene: Scene) -> Plan:
 
     Notes
     -----
-    The linearity rule is A exp(sigma_max x_max) < 0.05 h0 (DESIGN.md): A is the amplitude of the
-    fundamental at the nozzle plus 4 noise RMS, sigma_max = max(0, max sigma) over the harmonics that
-    carry at least 1e-5 of the fundamental and over the noise band, x_max the farthest probe.
+    The linearity rule of ``solver = "auto"`` is A exp(sigma_max x_max) < 0.05 h0 (``docs/cli.md``,
+    "Scene TOML"): A is the amplitude of the fundamental at the nozzle plus 4 noise RMS, sigma_max =
+    max(0, max sigma) over the harmonics that carry at least 1e-5 of the fundamental and over the
+    noise band, x_max the farthest probe.
     """
     state = _flow_state(scene)
     x_max = max(scene.probe_x_m)

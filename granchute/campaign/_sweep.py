@@ -1,0 +1,188 @@
+"""A campaign's sweep: the CAMPAIGN.toml, its Cartesian product of runs, and their seeds.
+
+A CAMPAIGN.toml has a ``[base]`` scene (the tables of a scene file) and a ``[sweep]`` whose lists
+form a Cartesian product: ``theta_deg``, ``froude`` or ``h_mm`` set ``[flow]``, ``frequency_hz`` sets
+``[forcing]`` (``docs/cli.md``, "Campaign TOML"). Each run's scene is the base scene with the run's
+values given to :meth:`granchute.scene.Scene.with_overrides`. A run's seed is derived from the base
+seed and the run's index with ``numpy.random.SeedSequence``, so a resumed or distributed campaign
+gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from granchute._fileio import load_toml
+from granchute.errors import SceneError
+
+__all__ = ["SWEEP_KEYS", "Campaign", "RunSpec", "load_campaign", "run_seed"]
+
+SWEEP_KEYS = ("theta_deg", "froude", "h_mm", "frequency_hz")
+"""Keys a ``[sweep]`` may list (each a key of :meth:`granchute.scene.Scene.with_overrides`)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a campaign: a scene (base + overrides) with its index and seed.
+
+    Attributes
+    ----------
+    index : int
+        Position in the Cartesian product (stable across resumes).
+    flow_key : tuple
+        Identifies the flow (theta_deg, froude or h_mm): runs sharing it are chained in frequency.
+    theta_deg : float
+        Inclination [deg].
+    froude, h_mm : float or None
+        The swept flow parameter (one of them, or both None if the base scene fixes the flow).
+    frequency_hz : float
+        Forcing frequency [Hz].
+    seed : int
+        Seed of this run, derived from the base seed and the index.
+    scene : dict
+        The complete scene tables of this run (:meth:`granchute.scene.Scene.to_dict`).
+    """
+
+    index: int
+    flow_key: tuple[Any, ...]
+    theta_deg: float
+    froude: float | None
+    h_mm: float | None
+    frequency_hz: float
+    seed: int
+    scene: dict[str, Any] = field(hash=False, compare=False)
+
+
+def run_seed(base_seed: int, index: int) -> int:
+    """Deterministic seed of run ``index`` from the campaign's base seed (SeedSequence entropy mixing)."""
+    return int(np.random.SeedSequence([int(base_seed), int(index)]).generate_state(1, dtype=np.uint32)[0])
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A parsed CAMPAIGN.toml: the base scene and the sweep lists.
+
+    Attributes
+    ----------
+    base : dict
+        Scene tables (``flow``, ``forcing``, ``probes``, ``record``, optional ``detector``).
+    sweep : dict
+        Lists keyed by ``theta_deg``, ``froude`` or ``h_mm``, and ``frequency_hz``.
+    """
+
+    base: dict[str, Any]
+    sweep: dict[str, list[float]]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (stored in OUTDIR/campaign.json, compared on resume)."""
+        return {"base": self.base, "sweep": self.sweep}
+
+    @property
+    def base_seed(self) -> int:
+        """The base seed, ``[record] seed`` (default 0)."""
+        return int(self.base.get("record", {}).get("seed", 0))
+
+    def _axes(self) -> tuple[list[float], str | None, list[float | None], list[float]]:
+        """The sweep's angles, swept flow key (or None), its values, and the sorted frequencies."""
+        if not self.sweep.get("theta_deg") and self.base.get("flow", {}).get("theta_deg") is None:
+            raise SceneError("the campaign sets no theta_deg: give [sweep] theta_deg = [...] or [base] flow.theta_deg")
+        if "froude" in self.sweep and "h_mm" in self.sweep:
+            raise SceneError("sweep either froude or h_mm, not both")
+        if not self.sweep.get("frequency_hz") and self.base.get("forcing", {}).get("frequency_hz") is None:
+            raise SceneError("the campaign sets no forcing frequency: give [sweep] frequency_hz = [...]")
+        thetas = [float(t) for t in self.sweep.get("theta_deg") or [self.base["flow"]["theta_deg"]]]
+        flow_key = "froude" if "froude" in self.sweep else ("h_mm" if "h_mm" in self.sweep else None)
+        flows: list[float | None] = list(self.sweep[flow_key]) if flow_key else [None]
+        freqs = sorted(float(f) for f in self.sweep.get("frequency_hz") or [self.base["forcing"]["frequency_hz"]])
+        return thetas, flow_key, flows, freqs
+
+    def runs(self) -> list[RunSpec]:
+        """The Cartesian product of the sweep as run specifications, in a stable order.
+
+        Raises
+        ------
+        SceneError
+            When the sweep sets no angle or frequency, or a run's scene is invalid (the run is named).
+        """
+        from granchute.scene import load_scene
+
+        thetas, flow_key, flows, freqs = self._axes()
+        out = []
+        template = None
+        for index, (theta, flow, freq) in enumerate(itertools.product(thetas, flows, freqs)):
+            seed = run_seed(self.base_seed, index)
+            values: dict[str, Any] = {"theta_deg": theta, "frequency_hz": freq, "seed": seed}
+            if flow_key is not None:
+                values[flow_key] = flow
+            try:
+                if template is None:  # the base scene, completed by the first run's values
+                    template = load_scene(self.base, **values)
+                scene = template.with_overrides(**values)
+            except SceneError as exc:
+                raise SceneError(f"run {index} (theta_deg={theta:g}, frequency_hz={freq:g}): {exc}") from exc
+            out.append(RunSpec(index=index, flow_key=(theta, flow_key, flow), theta_deg=theta,
+                               froude=flow if flow_key == "froude" else None,
+                               h_mm=flow if flow_key == "h_mm" else None, frequency_hz=freq, seed=seed,
+                               scene=scene.to_dict()))
+        return out
+
+
+def _check_finite(obj: Any, path: str, where: str) -> None:
+    """Refuse NaN or infinity anywhere in a campaign's tables."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        raise SceneError(f"{where}: {path} = {obj!r} is not a finite number")
+    if isinstance(obj, Mapping):
+        for k, v in obj.items():
+            _check_finite(v, f"{path}.{k}", where)
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_finite(v, f"{path}[{i}]", where)
+
+
+def _sweep_lists(sweep: Mapping[str, Any], where: str) -> dict[str, list[float]]:
+    """The ``[sweep]`` lists as floats, refusing unknown keys and non-numeric or empty lists."""
+    unknown = sorted(set(sweep) - set(SWEEP_KEYS))
+    if unknown:
+        raise SceneError(f"{where}: unknown [sweep] keys {unknown}; known are {list(SWEEP_KEYS)}")
+    clean: dict[str, list[float]] = {}
+    for key, raw in sweep.items():
+        vals = raw if isinstance(raw, list) else [raw]
+        try:
+            clean[key] = [float(v) for v in vals]
+        except (TypeError, ValueError) as exc:
+            raise SceneError(f"{where}: [sweep] {key} = {vals!r} must be a list of numbers") from exc
+        if not clean[key] or not all(math.isfinite(v) for v in clean[key]):
+            raise SceneError(f"{where}: [sweep] {key} = {vals!r} must be a non-empty list of finite numbers")
+    return clean
+
+
+def load_campaign(source: str | Path | Mapping[str, Any]) -> Campaign:
+    """Parse and check a CAMPAIGN.toml (a path or an already-parsed mapping; ``docs/cli.md``).
+
+    Raises
+    ------
+    SceneError
+        For a missing ``[base]`` or ``[sweep]``, unknown sweep keys, or non-numeric lists.
+    """
+    if isinstance(source, Mapping):
+        doc: dict[str, Any] = dict(source)
+        where = "campaign"
+    else:
+        where = str(source)
+        doc = load_toml(source, what="campaign")
+    if "base" not in doc or not isinstance(doc["base"], Mapping):
+        raise SceneError(f"{where}: no [base] table (the scene used for every run)")
+    clean = _sweep_lists(doc.get("sweep", {}), where)
+    _check_finite(doc["base"], "base", where)
+    extra = sorted(set(doc) - {"base", "sweep"})
+    if extra:
+        raise SceneError(f"{where}: unknown top-level tables {extra}; a campaign has [base] and [sweep]")
+    return Campaign(base=json.loads(json.dumps(doc["base"])), sweep=clean)
