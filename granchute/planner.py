@@ -29,16 +29,18 @@ from __future__ import annotations
 
 import math
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from granchute import theory
-from granchute.errors import PhysicsDomainError
+from granchute.errors import OptionError, PhysicsDomainError
 from granchute.materials import MATERIALS, Material, get_material
 
 __all__ = ["Plan", "design_campaign", "plan_experiment"]
@@ -108,38 +110,23 @@ class Plan:
 
     def campaign(self, *, seed: int = 1, fs_hz: float = 100_000.0, duration_s: float | None = None,
                  model: str = "viscous", alpha: float = 1.0) -> dict[str, Any]:
-        """The plan as a campaign document (the tables of a CAMPAIGN.toml)."""
-        return {
-            "base": {"flow": {"material": self.material, "model": model, "alpha": alpha},
-                     "forcing": {"amplitude_mm": self.amplitude_mm},
-                     "probes": {"x_m": self.probe_x_m},
-                     "record": {"duration_s": float(duration_s or self.duration_s), "fs_hz": fs_hz, "seed": seed}},
-            "sweep": {"theta_deg": [self.theta_deg], "froude": self.froude, "frequency_hz": self.frequency_hz},
-        }
+        """The plan as a campaign document (the tables of a CAMPAIGN.toml, ``docs/cli.md``)."""
+        from granchute.scene import scene_tables
+
+        base = scene_tables(material=self.material, model=model, alpha=alpha, amplitude_mm=self.amplitude_mm,
+                            x_m=self.probe_x_m, duration_s=float(duration_s or self.duration_s), fs_hz=fs_hz,
+                            seed=seed)
+        return {"base": base,
+                "sweep": {"theta_deg": [self.theta_deg], "froude": self.froude, "frequency_hz": self.frequency_hz}}
 
     def campaign_toml(self, **kwargs: Any) -> str:
-        """The plan as CAMPAIGN.toml text."""
-        doc = self.campaign(**kwargs)
-
-        def val(v: Any) -> str:
-            if isinstance(v, str):
-                return f'"{v}"'
-            if isinstance(v, bool):
-                return "true" if v else "false"
-            if isinstance(v, list):
-                return "[" + ", ".join(val(x) for x in v) + "]"
-            if isinstance(v, dict):
-                return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items() if x is not None) + " }"
-            return repr(float(v)) if isinstance(v, float) else repr(v)
+        """The plan as CAMPAIGN.toml text (``docs/cli.md``, "Campaign TOML"; written with tomli-w)."""
+        from granchute._fileio import dump_toml
 
         name = self.material if isinstance(self.material, str) else self.material.get("name", "custom")
-        lines = [f"# granchute plan: {name} at {self.theta_deg:g} deg, target F_c error "
-                 f"{self.target_froude_err:g} (predicted {self.predicted_froude_err:.3g})", "[base]"]
-        for tab, content in doc["base"].items():
-            lines.append(f"{tab} = {{ " + ", ".join(f"{k} = {val(v)}" for k, v in content.items()) + " }")
-        lines.append("[sweep]")
-        lines += [f"{k} = {val(v)}" for k, v in doc["sweep"].items()]
-        return "\n".join(lines) + "\n"
+        header = (f"# granchute plan: {name} at {self.theta_deg:g} deg, target F_c error "
+                  f"{self.target_froude_err:g} (predicted {self.predicted_froude_err:.3g})\n")
+        return header + dump_toml(self.campaign(**kwargs))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready plan."""
@@ -233,12 +220,22 @@ def plan_experiment(material: Material | str, theta_deg: float, *, target_froude
         Local worker processes for the pilots.
     progress : bool
         Progress bars of the pilots on stderr.
-    """
-    from granchute.campaign import load_campaign, run_campaign, run_experiment
 
+    Raises
+    ------
+    OptionError
+        For a target that is not a positive precision, pilot cycles that are not two increasing
+        positive numbers, or a non-positive safety factor.
+    PhysicsDomainError
+        When the material has no threshold at this angle, or the pilots do not determine F_c.
+    """
     mat = get_material(material)
     if not (math.isfinite(target_froude_err) and target_froude_err > 0):
-        raise PhysicsDomainError(f"target_froude_err={target_froude_err!r} must be a positive 1-sigma precision")
+        raise OptionError(f"target_froude_err={target_froude_err!r} must be a positive 1-sigma precision")
+    if len(pilot_cycles) != 2 or not 0 < pilot_cycles[0] < pilot_cycles[1]:
+        raise OptionError(f"pilot_cycles={pilot_cycles!r} must be two increasing positive numbers of cycles")
+    if not safety > 0:
+        raise OptionError(f"safety={safety!r} must be a positive factor on the duration")
     design = design_campaign(mat, theta_deg, alpha=alpha)
     registered = MATERIALS.get(mat.name) == mat
     draft = Plan(material=mat.name if registered else mat.to_dict(), theta_deg=float(theta_deg),
@@ -247,11 +244,31 @@ def plan_experiment(material: Material | str, theta_deg: float, *, target_froude
                  probe_x_m=design["probe_x_m"], amplitude_mm=design["amplitude_mm"], duration_s=0.0,
                  settling_s=settling_s, litres_per_run=[], total_litres=0.0, target_froude_err=target_froude_err,
                  predicted_froude_err=math.nan)
-    pilots = []
-    import time
-
     pilot_durations_s = [round(c / draft.frequency_hz[0], 2) for c in pilot_cycles]
-    for i, T in enumerate(pilot_durations_s):
+    pilots = _run_pilots(draft, pilot_durations_s, seed=seed, fs_hz=fs_hz, alpha=alpha, experiment=experiment,
+                         workers=workers, progress=progress)
+    fit = _fit_pilots(pilots)
+    duration, predicted, notes = _choose_duration(fit, target_froude_err, safety=safety,
+                                                  max_duration_s=max_duration_s)
+    litres = [h * u * plane_width_m * (duration + settling_s) * 1e3 for h, u in zip(draft.h_m, draft.velocity_m_s,
+                                                                                    strict=True)]
+    n_freq = len(draft.frequency_hz)
+    over = [F for F, L in zip(draft.froude, litres, strict=True) if L > silo_litres]
+    if over:
+        notes.append(f"runs at F = {', '.join(f'{F:g}' for F in over)} need more than one silo "
+                     f"({silo_litres:g} L) each: {max(litres):.0f} L at most, {sum(litres) * n_freq:.0f} L in all")
+    return Plan(**{**draft.to_dict(), "duration_s": float(duration), "litres_per_run": litres,
+                   "total_litres": float(sum(litres) * n_freq), "predicted_froude_err": predicted,
+                   "pilots": pilots, "exponent": fit.exponent, "notes": notes})
+
+
+def _run_pilots(draft: Plan, durations_s: list[float], *, seed: int, fs_hz: float, alpha: float,
+                experiment: Callable[..., Any] | None, workers: int | None, progress: bool) -> list[dict[str, Any]]:
+    """The pilot virtual campaigns of the draft plan, one per duration: F_c, its errors, and the compute time."""
+    from granchute.campaign import load_campaign, run_campaign, run_experiment
+
+    pilots = []
+    for i, T in enumerate(durations_s):
         with tempfile.TemporaryDirectory(prefix="granchute-plan-") as tmp:
             t0 = time.perf_counter()
             res = run_campaign(load_campaign(draft.campaign(seed=seed + i, fs_hz=fs_hz, duration_s=T, alpha=alpha)),
@@ -263,9 +280,41 @@ def plan_experiment(material: Material | str, theta_deg: float, *, target_froude
                            "critical_froude_stat_err": ang["critical_froude_stat_err"],
                            "critical_froude_sys_err": ang["critical_froude_sys_err"],
                            "compute_s": time.perf_counter() - t0})
+    return pilots
+
+
+class PilotFit(NamedTuple):
+    """The pilots' errors fitted by err^2 = A^2 / T + S^2.
+
+    Attributes
+    ----------
+    durations_s : ndarray
+        The two pilots' durations [s].
+    total_err : ndarray
+        Their total F_c errors.
+    exponent : float
+        p of the statistical errors, err ~ T^-p (0.5 expected).
+    amplitude : float
+        A [s^0.5].
+    floor : float
+        S, the systematic floor no duration removes.
+    notes : list of str
+        What the fit says about itself.
+    """
+
+    durations_s: NDArray[np.float64]
+    total_err: NDArray[np.float64]
+    exponent: float
+    amplitude: float
+    floor: float
+    notes: list[str]
+
+
+def _fit_pilots(pilots: list[dict[str, Any]]) -> PilotFit:
+    """Fit err^2 = A^2/T + S^2 through the two pilots (A^2 from their difference, S^2 >= 0 the floor)."""
     stat = np.array([p["critical_froude_stat_err"] or math.nan for p in pilots], dtype=float)
     total = np.array([p["critical_froude_err"] or math.nan for p in pilots], dtype=float)
-    Ts = np.array(pilot_durations_s, dtype=float)
+    Ts = np.array([p["duration_s"] for p in pilots], dtype=float)
     notes = []
     if not (np.all(np.isfinite(total)) and np.all(np.isfinite(stat))) or np.any(stat <= 0):
         raise PhysicsDomainError(f"the pilot campaigns did not determine F_c (errors {total.tolist()}); "
@@ -274,13 +323,18 @@ def plan_experiment(material: Material | str, theta_deg: float, *, target_froude
     if p < 0.25:
         notes.append(f"the pilots' statistical errors fall only as T^-{p:.2f} (statistics give T^-0.5): "
                      f"scatter in the error estimates; the promise below may be optimistic")
-    # err^2 = A^2 / T + S^2 through both pilots (A^2 from their difference, S^2 >= 0 the floor)
     A2 = (total[0] ** 2 - total[1] ** 2) / (1.0 / Ts[0] - 1.0 / Ts[1])
     if A2 <= 0:  # no statistical decrease seen: take the statistics of the longer pilot as they are
         A2 = stat[1] ** 2 * Ts[1]
     floor = math.sqrt(max(total[1] ** 2 - A2 / Ts[1], 0.0))
-    A = math.sqrt(A2)
-    errs = total
+    return PilotFit(durations_s=Ts, total_err=total, exponent=p, amplitude=math.sqrt(A2), floor=floor, notes=notes)
+
+
+def _choose_duration(fit: PilotFit, target_froude_err: float, *, safety: float,
+                     max_duration_s: float) -> tuple[int, float, list[str]]:
+    """The run duration reaching the target (times ``safety``, capped), its predicted error, and the notes."""
+    Ts, A, floor, p = fit.durations_s, fit.amplitude, fit.floor, fit.exponent
+    notes = list(fit.notes)
     room = target_froude_err**2 - floor**2
     if room <= 0:
         notes.append(f"the target {target_froude_err:g} is below the systematic floor {floor:.4f} of the even "
@@ -293,19 +347,11 @@ def plan_experiment(material: Material | str, theta_deg: float, *, target_froude
     if T_need > max_duration_s:
         notes.append(f"the target needs about {T_need:.0f} s per run, more than max_duration_s={max_duration_s:g}: "
                      f"the plan is capped and will not reach it")
-    T_plan = math.ceil(T_plan)
-    predicted = math.hypot(A / math.sqrt(T_plan), floor)
+    duration = math.ceil(T_plan)
+    predicted = math.hypot(A / math.sqrt(duration), floor)
+    errs = fit.total_err
     notes.append(f"pilots of {Ts[0]:g} s and {Ts[1]:g} s gave F_c errors {errs[0]:.4f} and {errs[1]:.4f} "
                  f"(statistical parts scaling as T^-{p:.2f}), a floor {floor:.4f}; with "
-                 f"err^2 = ({A:.4f})^2 s / T + ({floor:.4f})^2 the plan's {T_plan:g} s runs are predicted to give "
+                 f"err^2 = ({A:.4f})^2 s / T + ({floor:.4f})^2 the plan's {duration:g} s runs are predicted to give "
                  f"{predicted:.4f} (safety factor {safety:g} on the duration)")
-    litres = [h * u * plane_width_m * (T_plan + settling_s) * 1e3 for h, u in zip(draft.h_m, draft.velocity_m_s,
-                                                                                     strict=True)]
-    n_freq = len(draft.frequency_hz)
-    over = [F for F, L in zip(draft.froude, litres, strict=True) if L > silo_litres]
-    if over:
-        notes.append(f"runs at F = {', '.join(f'{F:g}' for F in over)} need more than one silo "
-                     f"({silo_litres:g} L) each: {max(litres):.0f} L at most, {sum(litres) * n_freq:.0f} L in all")
-    return Plan(**{**draft.to_dict(), "duration_s": float(T_plan), "litres_per_run": litres,
-                   "total_litres": float(sum(litres) * n_freq), "predicted_froude_err": predicted,
-                   "pilots": pilots, "exponent": p, "notes": notes})
+    return duration, predicted, notes

@@ -1,8 +1,8 @@
 """Virtual threshold campaigns through the whole chain: virtual chute, detector, analysis, extrapolation.
 
 The truths (viscous model): F_c = 2/3 for alpha = 1 and 2/sqrt(5) = 0.894 for alpha = 5/4; h_c = 1.955 mm at
-29 deg and 5.64 mm at 26 deg (REFERENCE §1). The thresholds come from the recordings and their analysis,
-never from the theory's cutoffs.
+29 deg and 5.64 mm at 26 deg (Forterre & Pouliquen 2003; docs/physics.md, "Linear theory"). The thresholds
+come from the recordings and their analysis, never from the theory's cutoffs.
 """
 
 import json
@@ -33,7 +33,7 @@ def _angle(path, tmp_path, **kw):
 
 @pytest.mark.slow
 def test_minimal_campaign_recovers_the_beads_threshold_at_29_deg(tmp_path):
-    res, a = _angle(CAMPAIGNS / "beads-29deg.toml", tmp_path)  # DESIGN.md's minimal campaign
+    res, a = _angle(CAMPAIGNS / "beads-29deg.toml", tmp_path)  # the README's main job
     hc = theory.critical_thickness_m("glass-beads", 29.0)
     assert a["n_runs"] == 45 and a["n_with_cutoff"] == 5
     assert abs(a["critical_froude"] - 2 / 3) <= 0.015

@@ -8,7 +8,7 @@ import pytest
 from data_synth.theory_runs import planted_run
 from granchute import theory
 from granchute.campaign import load_campaign, run_campaign
-from granchute.errors import PhysicsDomainError
+from granchute.errors import OptionError, PhysicsDomainError
 from granchute.planner import design_campaign, plan_experiment
 
 
@@ -34,7 +34,7 @@ def test_design_brackets_every_cutoff_and_keeps_probes_safe(theta):
 def test_plan_refuses_impossible_requests():
     with pytest.raises(PhysicsDomainError, match="theta_deg=20"):
         design_campaign("glass-beads", 20.0)
-    with pytest.raises(PhysicsDomainError, match="target_froude_err=-0.1"):
+    with pytest.raises(OptionError, match="target_froude_err=-0.1"):
         plan_experiment("glass-beads", 26.0, target_froude_err=-0.1, experiment=planted_run, workers=1)
 
 
@@ -59,3 +59,5 @@ def test_plan_counts_the_material_a_run_consumes():
     text = plan.campaign_toml()
     doc = __import__("tomllib").loads(text)
     assert doc["sweep"]["froude"] == plan.froude and doc["base"]["record"]["duration_s"] == plan.duration_s
+    assert doc == plan.campaign()  # the written TOML reads back as the campaign document, number for number
+    assert load_campaign(doc).runs()[0].scene["forcing"]["amplitude_mm"] == plan.amplitude_mm

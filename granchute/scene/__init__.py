@@ -61,6 +61,7 @@ from granchute.scene._schema import (
     override_values,
     read_document,
     read_values,
+    scene_tables,
 )
 
 __all__ = [
@@ -78,6 +79,7 @@ __all__ = [
     "plan",
     "run_flow",
     "run_scene",
+    "scene_tables",
 ]
 
 log = logging.getLogger("granchute.scene")

@@ -21,7 +21,7 @@ from granchute.errors import GranchuteError, OptionError, SceneError
 from granchute.materials import Material, get_material
 
 __all__ = ["REQUIRED", "SCENE_KEYS", "SCENE_TABLES", "WAVEFORM_OPTIONS", "SceneKey", "Validator", "check_layout",
-           "override_values", "read_document", "read_values"]
+           "override_values", "read_document", "read_values", "scene_tables"]
 
 
 Validator = Callable[[str, Any], Any]
@@ -230,6 +230,17 @@ def override_values(overrides: Mapping[str, Any]) -> dict[str, Any]:
             raise OptionError(f"{key!r} is a waveform option: set it in the scene's [forcing] table")
         values[spec.attr] = spec.read(raw)
     return values
+
+
+def scene_tables(**keys: Any) -> dict[str, dict[str, Any]]:
+    """Scene tables holding the given file keys, each in its table (a partial scene: a campaign's base)."""
+    unknown = sorted(set(keys) - set(_BY_KEY))
+    if unknown:
+        raise OptionError(f"unknown scene keys {unknown}; known keys are {sorted(_BY_KEY)}")
+    tables: dict[str, dict[str, Any]] = {}
+    for key, value in keys.items():
+        tables.setdefault(_BY_KEY[key].table, {})[key] = value
+    return tables
 
 
 def read_document(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], str]:
