@@ -1,6 +1,6 @@
 """Scenes: a virtual experiment described in TOML, planned into only the stages it needs, then run.
 
-A scene (`docs/cli.md`, "Scene TOML") names the flow, the forcing, the probes, the record and the detector::
+A scene (``docs/cli.md``, "Scene TOML") names the flow, the forcing, the probes, the record and the detector::
 
     [flow]
     material = "glass-beads"      # or "sand", or a [flow.material] table
@@ -17,12 +17,9 @@ A scene (`docs/cli.md`, "Scene TOML") names the flow, the forcing, the probes, t
     fs_hz = 100000
     seed = 1
 
-Optional keys: ``[flow] alpha = 1.0``, ``solver = "auto" | "linear" | "nonlinear"``, ``dx_mm`` (grid of
-the nonlinear solver), ``static_branch = true``; ``[forcing] waveform = "air-jet" | "sine"`` (with
-``threshold``, ``response_hz``, ``n_harmonics`` for the air jet), ``noise_mm = 0.0`` (RMS of the
-broadband natural noise), ``noise_spectrum = "pink"``, ``noise_band_hz = [0.1, 30.0]``; ``[record]
-flow_fs_hz`` (the rate of the flow series handed to the detector; chosen automatically); a
-``[detector]`` table of :class:`granchute.optics.Detector` settings.
+Every key, with its table, type, default, unit and check, is an entry of :data:`SCENE_KEYS`
+(``granchute/scene/_schema.py``), which drives :func:`load_scene`, :meth:`Scene.with_overrides` and
+:meth:`Scene.to_dict`; a ``[detector]`` table holds :class:`granchute.optics.Detector` settings.
 
 :func:`plan` turns a scene into a :class:`Plan`: the base state, the inlet signal, and the flow path.
 ``solver = "auto"`` takes the exact linear propagator while A exp(sigma_max x_max) < 0.05 h0, A the
