@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from granchute.chute._scheme import LIMITER_CODES, NG, SchemeParameters, StepResult, max_wave_speed, velocity
+from granchute.chute import _kernels as K
+from granchute.chute._scheme import NG, SchemeParameters, StepResult, max_wave_speed
 from granchute.chute.boundaries import Inflow, fill_ghosts
 from granchute.chute.friction import FrictionLaw
 from granchute.materials import GRAVITY_M_S2
@@ -19,73 +20,26 @@ from granchute.materials import GRAVITY_M_S2
 __all__ = ["NumpyStepper", "friction_step"]
 
 FloatArray = NDArray[np.float64]
-_LIMITER_NAMES = {code: name for name, code in LIMITER_CODES.items()}
 
 
-def _koren(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Slope toward the b side: kappa = 1/3 (third order) where smooth, limited by Koren's phi."""
-    m = np.minimum(np.minimum(2.0 * np.abs(b), (np.abs(a) + 2.0 * np.abs(b)) / 3.0), 2.0 * np.abs(a))
-    return np.where(a * b > 0, np.sign(a) * m, 0.0)
-
-
-def _slopes(d_left: FloatArray, d_right: FloatArray, limiter: str) -> tuple[FloatArray, FloatArray]:
-    """Slopes (s, m) per cell: face values h + s/2 (right face) and h - m/2 (left face)."""
-    if limiter == "koren":
-        return _koren(d_left, d_right), _koren(d_right, d_left)
-    s = _symmetric_slope(d_left, d_right, limiter)
-    return s, s
-
-
-def _symmetric_slope(d_left: FloatArray, d_right: FloatArray, limiter: str) -> FloatArray:
-    if limiter == "none":
-        return 0.5 * (d_left + d_right)
-    prod = d_left * d_right
-    if limiter == "minmod":
-        s = np.sign(d_left) * np.minimum(np.abs(d_left), np.abs(d_right))
-    elif limiter == "vanleer":
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = 2.0 * prod / (d_left + d_right)
-    else:  # mc
-        c = 0.5 * (d_left + d_right)
-        s = np.sign(c) * np.minimum(np.minimum(2.0 * np.abs(d_left), 2.0 * np.abs(d_right)), np.abs(c))
-    return np.where(prod > 0, s, 0.0)
-
-
-def transport_rhs(H: FloatArray, Q: FloatArray, p: SchemeParameters,
-                  limiter: str) -> tuple[FloatArray, FloatArray, float, float]:
+def transport_rhs(H: FloatArray, Q: FloatArray, p: SchemeParameters) -> tuple[FloatArray, FloatArray, float, float]:
     """dh/dt, dq/dt of the interior from the padded fields (n + 4 cells), and the mass fluxes through the
     first and last faces [m^2/s]."""
     n = H.size - 2 * NG
-    dx, gp, al, h_dry = p.dx, p.gp, p.alpha, p.h_dry
-    a2 = al * (al - 1.0)
+    dx, h_dry = p.dx, p.h_dry
     dH = np.diff(H)
     dQ = np.diff(Q)
-    sH, mH = _slopes(dH[:-1], dH[1:], limiter)  # padded cells 1..n+2
-    sQ, mQ = _slopes(dQ[:-1], dQ[1:], limiter)
-    hL = H[1:n + 2] + 0.5 * sH[:n + 1]
-    hR = H[2:n + 3] - 0.5 * mH[1:n + 2]
-    qL = Q[1:n + 2] + 0.5 * sQ[:n + 1]
-    qR = Q[2:n + 3] - 0.5 * mQ[1:n + 2]
-    uL = velocity(hL, qL, h_dry)
-    uR = velocity(hR, qR, h_dry)
-    cL = np.sqrt(a2 * uL * uL + gp * hL)
-    cR = np.sqrt(a2 * uR * uR + gp * hR)
-    sl = np.minimum(np.minimum(al * uL - cL, al * uR - cR), 0.0)
-    sr = np.maximum(np.maximum(al * uL + cL, al * uR + cR), 0.0)
-    den = sr - sl
-    den = np.where(den > 0, den, 1.0)
-    FqL = al * qL * uL + 0.5 * gp * hL * hL
-    FqR = al * qR * uR + 0.5 * gp * hR * hR
-    ss = sl * sr
-    Fh = (sr * qL - sl * qR + ss * (hR - hL)) / den
-    Fq = (sr * FqL - sl * FqR + ss * (qR - qL)) / den
-    dh = (Fh[:-1] - Fh[1:]) / dx
-    dq = (Fq[:-1] - Fq[1:]) / dx
+    with np.errstate(divide="ignore", invalid="ignore"):  # van Leer's 0/0 on the discarded side
+        sH, mH = K.limited_slopes(dH[:-1], dH[1:], p.limiter)  # padded cells 1..n+2
+        sQ, mQ = K.limited_slopes(dQ[:-1], dQ[1:], p.limiter)
+    hL, hR = K.reconstruct(H[1:n + 2], sH[:n + 1], H[2:n + 3], mH[1:n + 2])
+    qL, qR = K.reconstruct(Q[1:n + 2], sQ[:n + 1], Q[2:n + 3], mQ[1:n + 2])
+    Fh, Fq = K.hll_flux(hL, qL, hR, qR, p.alpha, p.gp, h_dry)
+    dh = K.flux_difference(Fh[:-1], Fh[1:], dx)
+    dq = K.flux_difference(Fq[:-1], Fq[1:], dx)
     if p.nu > 0:
-        U = velocity(H[1:n + 3], Q[1:n + 3], h_dry)
-        hf = 0.5 * (H[1:n + 2] + H[2:n + 3])
-        G = p.nu * hf * np.sqrt(hf) * np.diff(U) / dx
-        dq += (G[1:] - G[:-1]) / dx
+        G = K.viscous_flux(H[1:n + 2], Q[1:n + 2], H[2:n + 3], Q[2:n + 3], p.nu, dx, h_dry)
+        dq += K.flux_difference(G[1:], G[:-1], dx)  # the viscous flux enters with the opposite sign
     return dh, dq, float(Fh[0]), float(Fh[-1])
 
 
@@ -93,7 +47,7 @@ def friction_step(h: FloatArray, q: FloatArray, s: float, law: FrictionLaw, *, g
                    scheme: str, h_dry: float) -> FloatArray:
     """New discharge after a friction+gravity sub-step of length s, solved implicitly per cell."""
     hs = np.maximum(h, h_dry)
-    u = np.where(h > h_dry, q / hs, 0.0)
+    u = K.velocity(h, q, h_dry)
     tau = s * gp
     V = u + tau * tan_t
     rest = (np.abs(V) <= tau * law.mu_static(hs)) | (h <= h_dry)
@@ -122,24 +76,14 @@ def friction_step(h: FloatArray, q: FloatArray, s: float, law: FrictionLaw, *, g
         target = np.abs(Vb)
         lo = np.zeros_like(target)
         hi = target.copy()
-        w = np.clip(np.abs(u[be]), 0.5 * target, target)
-        for _ in range(80):
+        w = K.newton_start(u[be], target)
+        for _ in range(80):  # every cell iterates until all have converged
             mu, dmu = law.mu_and_slope(hb, np.maximum(w, 1e-300))
-            G = w - target + tau * mu
-            pos = G > 0
-            hi = np.where(pos, w, hi)
-            lo = np.where(pos, lo, w)
-            wn = w - G / (1.0 + tau * dmu)
-            bad = ~((wn > lo) & (wn < hi))
-            wn = np.where(bad, 0.5 * (lo + hi), wn)
-            done = np.abs(wn - w) <= 1e-15 * target
-            w = wn
+            w, lo, hi, done = K.bracketed_newton_step(w, lo, hi, target, tau, mu, dmu)
             if bool(np.all(done)):
                 break
         u_new[be] = np.sign(Vb) * w
     return h * u_new
-
-
 
 
 class NumpyStepper:
@@ -161,14 +105,13 @@ class NumpyStepper:
         self.p = params
         self.law = law
         self.inflow = inflow
-        self.limiter = _LIMITER_NAMES[params.limiter]
         self.scheme = "trapezoidal" if params.trapezoidal else "backward-euler"
         self.H = np.empty(n_cells + 2 * NG)
         self.Q = np.empty(n_cells + 2 * NG)
 
     def _rhs(self, h: FloatArray, q: FloatArray, t: float) -> tuple[FloatArray, FloatArray, float, float]:
         fill_ghosts(self.H, self.Q, h, q, t_s=t, inflow=self.inflow)
-        return transport_rhs(self.H, self.Q, self.p, self.limiter)
+        return transport_rhs(self.H, self.Q, self.p)
 
     def _friction(self, h: FloatArray, q: FloatArray, s: float) -> FloatArray:
         p = self.p
@@ -179,30 +122,30 @@ class NumpyStepper:
         p = self.p
         q = self._friction(h, q, 0.5 * dt)
         dh1, dq1, fin1, fout1 = self._rhs(h, q, t)
-        h1 = h + dt * dh1
-        q1 = q + dt * dq1
+        h1 = K.euler_stage(h, dh1, dt)
+        q1 = K.euler_stage(q, dq1, dt)
         dh2, dq2, fin2, fout2 = self._rhs(h1, q1, t + dt)
         if p.rk3:
-            h2 = 0.75 * h + 0.25 * (h1 + dt * dh2)
-            q2 = 0.75 * q + 0.25 * (q1 + dt * dq2)
+            h2 = K.ssp_rk3_second(h, h1, dh2, dt)
+            q2 = K.ssp_rk3_second(q, q1, dq2, dt)
             dh3, dq3, fin3, fout3 = self._rhs(h2, q2, t + 0.5 * dt)
-            h = h / 3.0 + (2.0 / 3.0) * (h2 + dt * dh3)
-            q = q / 3.0 + (2.0 / 3.0) * (q2 + dt * dq3)
-            m_in = dt * (fin1 / 6.0 + fin2 / 6.0 + fin3 * (2.0 / 3.0))
-            m_out = dt * (fout1 / 6.0 + fout2 / 6.0 + fout3 * (2.0 / 3.0))
+            h = K.ssp_rk3_final(h, h2, dh3, dt)
+            q = K.ssp_rk3_final(q, q2, dq3, dt)
+            m_in = K.ssp_rk3_mass(fin1, fin2, fin3, dt)
+            m_out = K.ssp_rk3_mass(fout1, fout2, fout3, dt)
         else:
-            h = 0.5 * (h + (h1 + dt * dh2))
-            q = 0.5 * (q + (q1 + dt * dq2))
-            m_in = 0.5 * dt * (fin1 + fin2)
-            m_out = 0.5 * dt * (fout1 + fout2)
+            h = K.ssp_rk2_final(h, h1, dh2, dt)
+            q = K.ssp_rk2_final(q, q1, dq2, dt)
+            m_in = K.ssp_rk2_mass(fin1, fin2, dt)
+            m_out = K.ssp_rk2_mass(fout1, fout2, dt)
         m_sponge = 0.0
         idx = p.sponge_idx
         if idx.size:
             f = np.exp(-p.sponge_rate * dt)
             hs_old = h[idx]
-            hs_new = p.base_h + (hs_old - p.base_h) * f
+            hs_new = K.relax(hs_old, p.base_h, f)
             m_sponge = float((hs_new - hs_old).sum() * p.dx)
             h[idx] = hs_new
-            q[idx] = p.base_q + (q[idx] - p.base_q) * f
+            q[idx] = K.relax(q[idx], p.base_q, f)
         q = self._friction(h, q, 0.5 * dt)
         return StepResult(h, q, m_in, m_out, m_sponge, float(h.min()), float(h.max()), max_wave_speed(h, q, p))

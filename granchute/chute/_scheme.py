@@ -15,6 +15,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from granchute.chute._kernels import KOREN, MC, MINMOD, NONE, VANLEER, wave_speed
 from granchute.chute.friction import FrictionLaw
 
 __all__ = ["LIMITER_CODES", "NG", "FrictionParameters", "SchemeParameters", "StepResult", "Stepper",
@@ -25,7 +26,7 @@ FloatArray = NDArray[np.float64]
 NG = 2
 """Ghost cells per side."""
 
-LIMITER_CODES: dict[str, int] = {"mc": 0, "minmod": 1, "vanleer": 2, "none": 3, "koren": 4}
+LIMITER_CODES: dict[str, int] = {"mc": MC, "minmod": MINMOD, "vanleer": VANLEER, "none": NONE, "koren": KOREN}
 """Limiter name -> integer code of the compiled kernel."""
 
 
@@ -152,13 +153,6 @@ def stage_times(t: float, dt: float, rk3: bool) -> tuple[float, ...]:
     return (t, t + dt, t + 0.5 * dt) if rk3 else (t, t + dt)
 
 
-def velocity(h: FloatArray, q: FloatArray, h_dry: float) -> FloatArray:
-    """u = q / h, 0 in empty cells [m/s]."""
-    return np.where(h > h_dry, q / np.maximum(h, h_dry), 0.0)
-
-
 def max_wave_speed(h: FloatArray, q: FloatArray, p: SchemeParameters) -> float:
     """Largest |alpha u| + sqrt(alpha (alpha - 1) u^2 + g cos(theta) h) over the cells [m/s]."""
-    u = velocity(h, q, p.h_dry)
-    a2 = p.alpha * (p.alpha - 1.0)
-    return float(np.max(np.abs(p.alpha * u) + np.sqrt(a2 * u * u + p.gp * h)))
+    return float(np.max(wave_speed(h, q, p.alpha, p.gp, p.h_dry)))

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from granchute.chute import _kernels as K
 from granchute.errors import PhysicsDomainError
 from granchute.materials import GRAVITY_M_S2, Material
 
@@ -134,18 +135,15 @@ class FrictionLaw:
 
     def mu_end(self, h: FloatArray) -> FloatArray:
         """mu_dyn(h, Fr*), the flowing law where it ends (mu_stop(h) for beads; at u = 0 when Fr* = 0)."""
-        s = self.froude_join + self.gamma
-        return self.tan1 + (self.tan2 - self.tan1) * s / (s + self.beta * h / self.L_m)
+        return K.mu_end(h, self)
 
     def mu_start(self, h: FloatArray) -> FloatArray:
         """mu_start(h) = tan d3 + (tan d2 - tan d1) exp(-h/L) (Pouliquen & Forterre 2002)."""
-        return self.tan3 + (self.tan2 - self.tan1) * np.exp(-h / self.L_m)
+        return K.mu_start(h, self)
 
     def mu_static(self, h: FloatArray) -> FloatArray:
         """Largest friction a layer at rest sustains, mu_s(h) (see the module notes)."""
-        if not self.static:
-            return self.mu_end(h)
-        return np.maximum(self.mu_start(h), self.mu_end(h))
+        return K.mu_static(h, self)
 
     def trapezoidal_speed(self, h: FloatArray, u: FloatArray, tau: float, tan_t: float) -> FloatArray:
         """Speed after a trapezoidal friction sub-step on the flowing branch, in closed form.
@@ -153,7 +151,8 @@ class FrictionLaw:
         Solves w = u + tau (tan theta - (mu(h, u) + mu(h, w)) / 2) with the flowing law
         mu = tan d1 + D s / (s + B), s = w / sqrt(g h) + gamma, B = beta h / L, D = tan d2 - tan d1.
         Multiplied by s + B it is the quadratic sqrt(gh) s^2 + (sqrt(gh) B - c + tau D/2) s - c B = 0,
-        c = rhs0 - tau tan d1 / 2 + sqrt(gh) gamma, which has exactly one positive root when c > 0.
+        c = rhs0 - tau tan d1 / 2 + sqrt(gh) gamma, which has exactly one positive root when c > 0
+        (:func:`granchute.chute._kernels.trapezoidal_speed`).
 
         Parameters
         ----------
@@ -172,42 +171,17 @@ class FrictionLaw:
             the sub-step is stiff, tau dmu/dw(u) > 2: there the trapezoidal rule's amplification
             (1 - z/2)/(1 + z/2) turns negative and the speed would oscillate; backward Euler is L-stable.
         """
-        sq = np.sqrt(GRAVITY_M_S2 * h)
-        B = self.beta * h / self.L_m
-        D = self.tan2 - self.tan1
-        g = self.gamma
-        s0 = u / sq + g
-        rhs0 = u + tau * (tan_t - 0.5 * (self.tan1 + D * s0 / (s0 + B)))
-        c = rhs0 - 0.5 * tau * self.tan1 + sq * g
-        b = sq * B - c + 0.5 * tau * D
-        disc = np.sqrt(b * b + 4.0 * sq * np.maximum(c, 0.0) * B)
         with np.errstate(divide="ignore", invalid="ignore"):
-            s = np.where(b >= 0.0, 2.0 * c * B / (b + disc), (disc - b) / (2.0 * sq))
-            # w = sqrt(gh)(s - gamma) has no cancellation when s >= 2 gamma; else w = rhs0 - tau mu(w)/2
-            w = np.where(s >= 2.0 * g, sq * (s - g), rhs0 - 0.5 * tau * (self.tan1 + D * s / (s + B)))
-        stiff = 0.5 * tau * D * B > (s0 + B) ** 2 * sq  # tau dmu/dw(u) > 2
-        fj_sq = self.froude_join * sq
-        ok = (c > 0.0) & (u > 0.0) & (u >= fj_sq) & (w > fj_sq) & ~stiff
-        return np.where(ok, w, -1.0)
+            return K.trapezoidal_speed(h, u, tau, tan_t, self)
 
     def mu_and_slope(self, h: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """mu(h, w) and d mu / d w [s/m] for speeds w = |u| > 0 [m/s]."""
+        """mu(h, w) and d mu / d w [s/m] for speeds w = |u| > 0 [m/s]: the flowing law, and below Fr* the
+        static interpolation."""
         sq = np.sqrt(GRAVITY_M_S2 * h)
         fr = w / sq
-        B = self.beta * h / self.L_m
-        D = self.tan2 - self.tan1
-        s = fr + self.gamma
-        mu = self.tan1 + D * s / (s + B)
-        dmu = D * B / (s + B) ** 2 / sq
-        fj = self.froude_join
-        if fj > 0:
-            low = fr < fj
+        mu, dmu = K.flowing_mu_and_slope(h, fr, sq, self)
+        if self.froude_join > 0:
+            low = fr < self.froude_join
             if np.any(low):
-                hl = h[low]
-                ms = self.mu_static(hl)
-                mend = self.mu_end(hl)
-                r = np.maximum(fr[low] / fj, 1e-300)
-                rk = r ** self.kappa
-                mu[low] = ms + rk * (mend - ms)
-                dmu[low] = self.kappa * rk / r * (mend - ms) / (fj * sq[low])
+                mu[low], dmu[low] = K.interpolated_mu_and_slope(h[low], fr[low], sq[low], self)
         return mu, dmu

@@ -403,8 +403,6 @@ def _stepper(config: SolverConfig, params: SchemeParameters, law: FrictionLaw, i
         return NumpyStepper(params, law, inflow, n)
     from granchute.chute import _numba
 
-    if _numba.G != GRAVITY_M_S2:  # pragma: no cover - guards a copy of the constant
-        raise NumericalError("the numba kernel's gravity differs from granchute.materials.GRAVITY_M_S2")
     return _numba.NumbaStepper(params, inflow, n)
 
 
