@@ -177,15 +177,40 @@ def _fill(H, Q, h, q, gh, gq, rel, periodic):
 
 
 @_jit
+def _slopes(U, s, m, lim):
+    """Limited slopes of the padded cells 1 .. n+2 of U into s (right face) and m (left face).
+
+    One loop per limiter, the limiter chosen outside, so that each loop is branch-free and vectorises.
+    """
+    if lim == K.KOREN:
+        for j in range(1, U.size - 1):
+            s[j] = K.koren_slope(U[j] - U[j - 1], U[j + 1] - U[j])
+            m[j] = K.koren_slope(U[j + 1] - U[j], U[j] - U[j - 1])
+        return
+    if lim == K.MC:
+        for j in range(1, U.size - 1):
+            s[j] = K.mc_slope(U[j] - U[j - 1], U[j + 1] - U[j])
+    elif lim == K.MINMOD:
+        for j in range(1, U.size - 1):
+            s[j] = K.minmod_slope(U[j] - U[j - 1], U[j + 1] - U[j])
+    elif lim == K.VANLEER:
+        for j in range(1, U.size - 1):
+            s[j] = K.vanleer_slope(U[j] - U[j - 1], U[j + 1] - U[j])
+    else:
+        for j in range(1, U.size - 1):
+            s[j] = K.limited_slopes(U[j] - U[j - 1], U[j + 1] - U[j], K.NONE)[0]
+    m[:] = s
+
+
+@_jit
 def _rhs(H, Q, p, W):
     """dh/dt, dq/dt of the interior into W[DH], W[DQ]; returns the mass fluxes of the first and last faces."""
     n = H.size - 4
     dx, gp, alpha, nu, lim, h_dry = p.dx, p.gp, p.alpha, p.nu, p.limiter, p.h_dry
     Fh, Fq, Gv, dh, dq = W[_FH, :n + 1], W[_FQ, :n + 1], W[_GV, :n + 1], W[_DH, :n], W[_DQ, :n]
     sH, sQ, mH, mQ = W[_SH], W[_SQ], W[_MH], W[_MQ]
-    for j in range(1, n + 3):  # slopes of padded cells 1 .. n+2: s for the right face, m for the left
-        sH[j], mH[j] = K.limited_slopes(H[j] - H[j - 1], H[j + 1] - H[j], lim)
-        sQ[j], mQ[j] = K.limited_slopes(Q[j] - Q[j - 1], Q[j + 1] - Q[j], lim)
+    _slopes(H, sH, mH, lim)  # slopes of padded cells 1 .. n+2: s for the right face, m for the left
+    _slopes(Q, sQ, mQ, lim)
     for f in range(n + 1):
         j = f + 1  # left cell (padded index); right cell j + 1
         hL, hR = K.reconstruct(H[j], sH[j], H[j + 1], mH[j + 1])
