@@ -1,7 +1,7 @@
 """Nonlinear finite-volume solver of the depth-averaged granular flow equations.
 
 Equations (Forterre & Pouliquen 2003, eq. 4.1-4.2, with K = 1, plus the viscous term of Gray & Edwards
-2014; ``docs/physics.md``), for h(x, t) and q = h u:
+2014; ``docs/physics.md``), for h(x, t) and q = h u::
 
     dh/dt + dq/dx = 0,
     dq/dt + d/dx(alpha q^2/h + g cos(theta) h^2 / 2) = g cos(theta) h (tan theta - mu(h, u) sgn u)
