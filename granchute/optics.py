@@ -1,4 +1,4 @@
-"""Light through a granular layer: Beer–Lambert law, its calibration, and the photodetector model.
+"""The virtual photodetector: light through the simulated layer, lamp, noise and ADC.
 
 The chute is lit from above by a parallel beam; photodetectors below the (transparent) plate see
 the light transmitted through the layer (Forterre & Pouliquen 2003, §3.2 and figure 4):
@@ -7,18 +7,19 @@ the light transmitted through the layer (Forterre & Pouliquen 2003, §3.2 and fi
 
 with L_a = 7.40 d for glass beads and 1.82 d for sand (:attr:`granchute.materials.Material.la_m`).
 
-This module holds three things:
+This module holds the photodetector, :class:`Detector` and :func:`detect`, which turns thickness
+series h(x_p, t) on the flow's time grid into a :class:`~granchute.recording.Recording` of int16
+ADC counts at 100 kHz, with gain, dark offset, shot and electronic noise, 100 Hz lamp flicker, slow
+lamp drift, quantisation, saturation and dark clipping; and :func:`attenuation_length_m`, L_a of a
+material.
 
-- the law itself, :func:`transmitted_intensity` and its inverse :func:`thickness_from_intensity`;
-- the calibration of figure 4, :func:`fit_calibration`: (I0, L_a) from (h, I) pairs of static and
-  flowing layers, with their covariance (:class:`Calibration`);
-- the photodetector, :class:`Detector` and :func:`detect`, which turns thickness series
-  h(x_p, t) on the flow's time grid into a :class:`~granchute.recording.Recording` of int16 ADC
-  counts at 100 kHz, with gain, dark offset, shot and electronic noise, 100 Hz lamp flicker, slow
-  lamp drift, quantisation, saturation and dark clipping.
+The law itself and the calibration of figure 4 (:func:`transmitted_intensity`,
+:func:`thickness_from_intensity`, :func:`fit_calibration`, :class:`Calibration`) live on the
+analysis side, in :mod:`granchute.calibration`, so that a lab calibrates without the simulator;
+they are re-exported here.
 
-It belongs to the simulator side and imports only :mod:`granchute.recording` and
-:mod:`granchute.errors` (and numpy/scipy); the analysis side never imports it.
+It belongs to the simulator side and imports :mod:`granchute.recording`, :mod:`granchute.calibration`
+and :mod:`granchute.errors` (and numpy/scipy); the analysis side never imports it.
 """
 
 from __future__ import annotations
@@ -27,20 +28,29 @@ import functools
 import json
 import math
 import warnings
-from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields, replace
 from fractions import Fraction
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.typing import ArrayLike, NDArray
 
-from granchute.errors import DataQualityWarning, PhysicsDomainError, RecordingError
+from granchute.calibration import (
+    Calibration,
+    CalibrationMethod,
+    _positive,
+    fit_calibration,
+    thickness_from_intensity,
+    transmitted_intensity,
+)
+from granchute.errors import DataQualityWarning, OptionError, PhysicsDomainError, RecordingError
 from granchute.recording import Recording
 
 __all__ = [
     "Calibration",
+    "CalibrationMethod",
     "Detector",
     "NoiseDistribution",
     "attenuation_length_m",
@@ -56,18 +66,8 @@ NoiseDistribution = Literal["quantile-table", "gaussian"]
 """How the detector draws its white noise: ``"quantile-table"`` (Gaussian quantiles looked up by 16-bit
 uniforms, fast) or ``"gaussian"`` (numpy's ziggurat normals, about 4x slower)."""
 
-CalibrationMethod = Literal["nonlinear", "log-linear"]
-"""Fit of I = I0 exp(-h/L_a): weighted nonlinear least squares, or weighted least squares on ln I."""
 
-
-# =============================================================================== Beer–Lambert
-def _positive(name: str, value: float) -> float:
-    v = float(value)
-    if not (math.isfinite(v) and v > 0):
-        raise PhysicsDomainError(f"{name}={value!r} must be a positive finite number")
-    return v
-
-
+# =============================================================================== attenuation length
 def attenuation_length_m(material: Any = None, *, la_m: float | None = None) -> float:
     """The light attenuation length L_a [m], given or taken from a material.
 
@@ -99,289 +99,6 @@ def attenuation_length_m(material: Any = None, *, la_m: float | None = None) -> 
         material = get_material(material)
     return _positive("la_m", material.la_m)
 
-
-def transmitted_intensity(h_m: ArrayLike, *, i0: float, la_m: float) -> FloatArray:
-    """Light transmitted through a layer of thickness h: I = I0 exp(-h/L_a).
-
-    Forterre & Pouliquen (2003), §3.2 and figure 4.
-
-    Parameters
-    ----------
-    h_m : array_like
-        Layer thickness h >= 0 [m].
-    i0 : float, keyword-only
-        Intensity with no layer, I0 [any unit: counts, V, ...; the result has the same unit].
-    la_m : float, keyword-only
-        Attenuation length L_a [m].
-
-    Returns
-    -------
-    ndarray
-        I, same shape as ``h_m``, same unit as ``i0``.
-    """
-    h = np.asarray(h_m, dtype=np.float64)
-    if np.any(h < 0) or not np.all(np.isfinite(h)):
-        raise PhysicsDomainError("h_m must be finite and >= 0: a layer thickness cannot be negative")
-    return _positive("i0", i0) * np.exp(-h / _positive("la_m", la_m))
-
-
-def thickness_from_intensity(intensity: ArrayLike, *, i0: float, la_m: float) -> FloatArray:
-    """Invert Beer–Lambert: h = -L_a ln(I / I0) [m].
-
-    Forterre & Pouliquen (2003), §3.2. The dark offset must be removed from ``intensity`` first.
-    For the thickness *variation* δh = -L_a (ln I - <ln I>), which needs neither I0 nor the gain,
-    see the signal chain.
-
-    Parameters
-    ----------
-    intensity : array_like
-        Transmitted intensity I > 0, dark-subtracted, in the unit of ``i0``.
-    i0 : float, keyword-only
-        Intensity with no layer.
-    la_m : float, keyword-only
-        Attenuation length L_a [m].
-
-    Returns
-    -------
-    ndarray
-        h [m]; negative where I > I0 (noise on a bare plate).
-    """
-    i = np.asarray(intensity, dtype=np.float64)
-    if np.any(~(i > 0)):
-        raise PhysicsDomainError("intensity must be > 0 (dark-subtracted) to take its logarithm; "
-                                 "check the dark offset and drop dark-clipped samples")
-    return -_positive("la_m", la_m) * np.log(i / _positive("i0", i0))
-
-
-# =============================================================================== calibration
-@dataclass(frozen=True, eq=False)
-class Calibration:
-    """Result of the Beer–Lambert calibration fit (Forterre & Pouliquen 2003, figure 4).
-
-    Attributes
-    ----------
-    i0 : float
-        Fitted intensity with no layer, I0 [unit of the input intensities].
-    la_m : float
-        Fitted attenuation length L_a [m].
-    i0_err, la_err_m : float
-        1σ uncertainties of I0 and L_a [same units].
-    covariance : ndarray, shape (2, 2)
-        Covariance of (I0, L_a), in that order.
-    chi2 : float
-        Weighted sum of squared residuals.
-    dof : int
-        Degrees of freedom, n_points - 2.
-    n_points : int
-        Number of (h, I) pairs.
-    method : {"nonlinear", "log-linear"}
-        Fit used.
-    absolute_sigma : bool
-        Whether the final weights were taken as absolute errors (True: given so, or completed by
-        the fitted relative scatter) or the covariance was scaled by the reduced chi² (False).
-    relative_scatter : float
-        The relative scatter r of the points beyond their given errors (``scatter="relative"``),
-        or, without errors, the rms relative residual sqrt(chi²/dof).
-    by_layer : dict
-        When layer labels were given: label -> (L_a, L_a error) [m] of a separate fit of that
-        label's points (the paper's static vs flowing collapse check). Labels with fewer than three
-        points are left out.
-    """
-
-    i0: float
-    la_m: float
-    i0_err: float
-    la_err_m: float
-    covariance: FloatArray
-    chi2: float
-    dof: int
-    n_points: int
-    method: CalibrationMethod
-    absolute_sigma: bool
-    relative_scatter: float = 0.0
-    by_layer: dict[str, tuple[float, float]] = field(default_factory=dict)
-
-    @property
-    def reduced_chi2(self) -> float:
-        """chi² / dof (NaN when dof = 0)."""
-        return self.chi2 / self.dof if self.dof > 0 else math.nan
-
-    @property
-    def correlation(self) -> float:
-        """Correlation coefficient of I0 and L_a."""
-        return float(self.covariance[0, 1] / math.sqrt(self.covariance[0, 0] * self.covariance[1, 1]))
-
-    def predict(self, h_m: ArrayLike) -> FloatArray:
-        """Intensity I0 exp(-h/L_a) of the fitted law at thickness ``h_m`` [m]."""
-        return transmitted_intensity(h_m, i0=self.i0, la_m=self.la_m)
-
-    def thickness_m(self, intensity: ArrayLike) -> FloatArray:
-        """Thickness -L_a ln(I/I0) [m] of the fitted law (dark-subtracted ``intensity``)."""
-        return thickness_from_intensity(intensity, i0=self.i0, la_m=self.la_m)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-Python dict (JSON-ready): ``i0, i0_err, la_m, la_err_m, la_mm, covariance, ...``."""
-        return {
-            "i0": self.i0, "i0_err": self.i0_err, "la_m": self.la_m, "la_err_m": self.la_err_m,
-            "la_mm": self.la_m * 1e3, "la_err_mm": self.la_err_m * 1e3,
-            "covariance": self.covariance.tolist(), "correlation": self.correlation,
-            "chi2": self.chi2, "dof": self.dof, "reduced_chi2": None if self.dof == 0 else self.reduced_chi2,
-            "n_points": self.n_points, "method": self.method, "absolute_sigma": self.absolute_sigma,
-            "relative_scatter": self.relative_scatter,
-            "by_layer": {k: {"la_m": v[0], "la_err_m": v[1]} for k, v in self.by_layer.items()},
-        }
-
-
-def _wls_log(h: FloatArray, y: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray, float]:
-    """Weighted linear fit y = a + b h; returns (params, covariance (unscaled), chi2)."""
-    X = np.column_stack([np.ones_like(h), h])
-    A = X.T @ (X * w[:, None])
-    cov: FloatArray = np.linalg.inv(A).astype(np.float64)
-    p: FloatArray = cov @ (X.T @ (w * y))
-    r = y - X @ p
-    return p, cov, float(np.sum(w * r * r))
-
-
-def fit_calibration(h_m: ArrayLike, intensity: ArrayLike, *, intensity_err: ArrayLike | None = None,
-                    dark: float = 0.0, method: CalibrationMethod = "nonlinear",
-                    absolute_sigma: bool = False, scatter: Literal["relative", "none"] = "relative",
-                    layer: Sequence[str] | None = None) -> Calibration:
-    """Fit I = I0 exp(-h/L_a) to (h, I) pairs, with the covariance of (I0, L_a).
-
-    The procedure of Forterre & Pouliquen (2003), figure 4: the mean light through uniform layers
-    of known thickness, at rest (static) and flowing, is fitted by one exponential.
-
-    Parameters
-    ----------
-    h_m : array_like, shape (n,)
-        Layer thicknesses [m], measured independently.
-    intensity : array_like, shape (n,)
-        Mean detector output through each layer [counts or V].
-    intensity_err : array_like, shape (n,), optional
-        1σ errors of ``intensity`` (e.g. standard errors of the means). Without them, a constant
-        *relative* error is assumed (weights I², i.e. equal weights on ln I) and the covariance is
-        scaled by the reduced chi².
-    dark : float, keyword-only
-        Dark offset subtracted from ``intensity`` first [same unit].
-    method : {"nonlinear", "log-linear"}, keyword-only
-        ``"nonlinear"``: weighted least squares on I (Levenberg–Marquardt, started from the
-        log-linear fit). ``"log-linear"``: weighted least squares on ln I with weights (I/σ_I)²
-        (first-order error propagation); unbiased to O(σ²/I²).
-    absolute_sigma : bool, keyword-only
-        If True, ``intensity_err`` are taken as the whole 1σ errors. If False (default), the
-        points may scatter more than their errors say (lamp drift between points, errors of the
-        independent thickness measurement): see ``scatter``.
-    scatter : {"relative", "none"}, keyword-only
-        With ``intensity_err`` and ``absolute_sigma=False``: ``"relative"`` (default) adds in
-        quadrature an extra scatter proportional to I (drift and thickness errors both are), of
-        the relative size r that makes chi² equal its degrees of freedom (r = 0 when the errors
-        already explain the scatter), and reports r as ``relative_scatter``; ``"none"`` keeps
-        the weights and scales the covariance by the reduced chi².
-    layer : sequence of str, optional
-        A label per point, e.g. ``"static"`` / ``"flowing"``; each label with three or more points
-        is also fitted alone and reported in :attr:`Calibration.by_layer`.
-
-    Returns
-    -------
-    Calibration
-        I0, L_a, their errors and covariance, chi² and dof.
-
-    Raises
-    ------
-    PhysicsDomainError
-        For fewer than three points, mismatched lengths, non-positive intensities after the dark
-        subtraction, a single thickness, or a fit giving L_a <= 0 (light growing with thickness).
-    """
-    h = np.asarray(h_m, dtype=np.float64).ravel()
-    i = np.asarray(intensity, dtype=np.float64).ravel() - float(dark)
-    if h.shape != i.shape:
-        raise PhysicsDomainError(f"h_m has {h.size} values but intensity has {i.size}; give one intensity per layer")
-    if h.size < 3:
-        raise PhysicsDomainError(f"{h.size} calibration points: need at least 3 (h, I) pairs to fit I0, L_a "
-                                 f"and estimate their errors")
-    if not (np.all(np.isfinite(h)) and np.all(np.isfinite(i))):
-        raise PhysicsDomainError("h_m and intensity must be finite; drop the NaN points")
-    if np.any(i <= 0):
-        k = int(np.flatnonzero(i <= 0)[0])
-        raise PhysicsDomainError(f"intensity[{k}]={i[k] + dark:g} is <= dark={dark:g}: the layer h_m={h[k]:g} "
-                                 f"is too thick for this gain, or the dark offset is wrong; drop the point")
-    if np.ptp(h) <= 0:
-        raise PhysicsDomainError("all calibration layers have the same thickness; use several thicknesses")
-    if intensity_err is None:
-        sig = None
-        rel = np.ones_like(i)  # constant relative error
-        if absolute_sigma:
-            raise PhysicsDomainError("absolute_sigma=True needs intensity_err")
-    else:
-        sig = np.broadcast_to(np.asarray(intensity_err, dtype=np.float64), i.shape).astype(np.float64)
-        if not np.all(np.isfinite(sig) & (sig > 0)):
-            raise PhysicsDomainError("intensity_err must be finite and > 0")
-        rel = sig / i
-    if method not in ("nonlinear", "log-linear"):
-        raise PhysicsDomainError(f"method={method!r} is not one of ('nonlinear', 'log-linear')")
-    if scatter not in ("relative", "none"):
-        raise PhysicsDomainError(f"scatter={scatter!r} is not one of ('relative', 'none')")
-    dof = h.size - 2
-    r_scatter = 0.0
-    if sig is not None and not absolute_sigma and scatter == "relative" and dof > 0:
-        # extra scatter proportional to I (lamp drift between points, thickness errors), sized so chi2 = dof
-        def excess(r: float) -> float:
-            return _wls_log(h, np.log(i), 1.0 / (rel**2 + r * r))[2] - dof
-
-        if excess(0.0) > 0:
-            from scipy.optimize import brentq
-
-            hi_r = 1e-3
-            while excess(hi_r) > 0 and hi_r < 10:
-                hi_r *= 4
-            r_scatter = float(brentq(excess, 0.0, hi_r, xtol=1e-12, rtol=1e-10))
-        rel = np.sqrt(rel**2 + r_scatter**2)
-        sig = rel * i
-        absolute_sigma = True
-    # log-linear: ln I = ln I0 - h / L_a, weights 1 / (sigma_I / I)^2
-    p, cov_ab, chi2 = _wls_log(h, np.log(i), 1.0 / rel**2)
-    a, b = float(p[0]), float(p[1])
-    if not b < 0:
-        raise PhysicsDomainError(f"the fitted slope d ln I / dh = {b:g} /m is not negative: the light does not "
-                                 f"decrease with thickness; check the h_m and intensity pairing")
-    i0, la = math.exp(a), -1.0 / b
-    # Jacobian of (I0, La) wrt (a, b)
-    J = np.array([[i0, 0.0], [0.0, 1.0 / b**2]])
-    cov = J @ cov_ab @ J.T
-    if method == "nonlinear":
-        from scipy.optimize import curve_fit
-
-        def model(hh: FloatArray, i0_: float, la_: float) -> FloatArray:
-            return i0_ * np.exp(-hh / la_)
-
-        s = sig if sig is not None else i  # constant relative error, as the log-linear weights
-        popt, pcov, info, _msg, ier = curve_fit(model, h, i, p0=[i0, la], sigma=s, absolute_sigma=True,
-                                                full_output=True)
-        if ier not in (1, 2, 3, 4) or not np.all(np.isfinite(pcov)):
-            raise PhysicsDomainError("the nonlinear calibration fit did not converge; try method='log-linear'")
-        i0, la = float(popt[0]), float(popt[1])
-        cov = np.asarray(pcov, dtype=np.float64)
-        chi2 = float(np.sum((info["fvec"]) ** 2))
-    if la <= 0:
-        raise PhysicsDomainError(f"fitted L_a={la:g} m is not positive; check the data")
-    if not absolute_sigma and dof > 0:
-        cov = cov * (chi2 / dof)
-        if sig is None:
-            r_scatter = math.sqrt(chi2 / dof)
-    by_layer: dict[str, tuple[float, float]] = {}
-    if layer is not None:
-        labels = np.asarray(list(layer), dtype=object)
-        if labels.size != h.size:
-            raise PhysicsDomainError(f"layer has {labels.size} labels for {h.size} points")
-        for lab in dict.fromkeys(labels.tolist()):
-            m = labels == lab
-            if np.count_nonzero(m) >= 3 and np.ptp(h[m]) > 0:
-                sub = fit_calibration(h[m], i[m], intensity_err=None if sig is None else sig[m], method=method,
-                                      absolute_sigma=absolute_sigma, scatter=scatter)
-                by_layer[str(lab)] = (sub.la_m, sub.la_err_m)
-    return Calibration(i0=i0, la_m=la, i0_err=math.sqrt(cov[0, 0]), la_err_m=math.sqrt(cov[1, 1]),
-                       covariance=cov, chi2=chi2, dof=dof, n_points=int(h.size), method=method,
-                       absolute_sigma=absolute_sigma, relative_scatter=r_scatter, by_layer=by_layer)
 
 
 # =============================================================================== detector
@@ -475,7 +192,7 @@ class Detector:
         if not (isinstance(self.adc_bits, int | np.integer) and 2 <= self.adc_bits <= 16):
             raise PhysicsDomainError(f"Detector adc_bits={self.adc_bits!r} must be an integer in 2..16 (int16 counts)")
         if self.noise not in ("quantile-table", "gaussian"):
-            raise PhysicsDomainError(f"Detector noise={self.noise!r} is not one of ('quantile-table', 'gaussian')")
+            raise OptionError(f"Detector noise={self.noise!r} is not one of ('quantile-table', 'gaussian')")
         if not (isinstance(self.interpolation_taps, int | np.integer) and 4 <= self.interpolation_taps <= 64
                 and self.interpolation_taps % 2 == 0):
             raise PhysicsDomainError(f"Detector interpolation_taps={self.interpolation_taps!r} must be even, in 4..64")
@@ -593,18 +310,6 @@ def _frames_view(row: FloatArray, q: int, pad_l: int, pad_r: int, *, n_frames: i
     return as_strided(xp, shape=(n_frames, width), strides=(q * xp.strides[0], xp.strides[0]), writeable=False)
 
 
-def _interpolate(row: ArrayLike, p: int, q: int, *, taps: int = 16) -> NDArray[np.float32]:
-    """Band-limited resampling of one series by p/q, exactly as :func:`detect` does it (for tests)."""
-    r = np.asarray(row, dtype=np.float64)
-    o_min, G = _interpolation_plan(p, q, taps)
-    n_out = (r.size * p) // q
-    n_frames = -(-n_out // p)
-    pad_l = -o_min
-    pad_r = max(0, (n_frames - 1) * q + G.shape[0] + o_min - r.size + 1)
-    W = _frames_view(r, q, pad_l, pad_r, n_frames=n_frames, width=G.shape[0])
-    return (W @ G).reshape(-1)[:n_out]
-
-
 def _check_thickness_series(h_m: ArrayLike, probe_x_m: ArrayLike) -> tuple[FloatArray, FloatArray]:
     h = np.asarray(h_m, dtype=np.float64)
     if h.ndim == 1:
@@ -644,6 +349,51 @@ def _lamp_log_drift(n: int, dt: float, detector: Detector, rng: np.random.Genera
     return y
 
 
+_BLOCK = 1 << 15
+"""Output samples processed at once per probe (cache-sized float32 blocks)."""
+
+
+class _Resampling(NamedTuple):
+    """The polyphase interpolation by p/q from the flow grid to fs, framed for :func:`_frames_view`."""
+
+    p: int
+    q: int
+    o_min: int
+    weights: NDArray[np.float32]  # G, shape (n_offsets, p)
+    n_out: int
+    n_frames: int
+    pad_l: int
+    pad_r: int
+    frames_per_block: int
+
+    @property
+    def block(self) -> int:
+        """Output samples per block: whole frames of p samples, about :data:`_BLOCK`."""
+        return self.frames_per_block * self.p
+
+    def frames(self, row: FloatArray) -> NDArray[np.float32]:
+        """The strided (n_frames, n_offsets) view of ``row`` that multiplies :attr:`weights`."""
+        return _frames_view(row, self.q, self.pad_l, self.pad_r, n_frames=self.n_frames,
+                            width=self.weights.shape[0])
+
+
+def _resampling(n_in: int, p: int, q: int, taps: int) -> _Resampling:
+    """Plan the resampling of ``n_in`` flow samples by p/q with a ``taps``-long windowed sinc."""
+    o_min, G = _interpolation_plan(p, q, taps)
+    n_out = (n_in * p) // q
+    n_frames = -(-n_out // p)
+    pad_r = max(0, (n_frames - 1) * q + G.shape[0] + o_min - n_in + 1)
+    return _Resampling(p, q, o_min, G, n_out, n_frames, pad_l=-o_min, pad_r=pad_r,
+                       frames_per_block=max(1, _BLOCK // p))
+
+
+def _interpolate(row: ArrayLike, p: int, q: int, *, taps: int = 16) -> NDArray[np.float32]:
+    """Band-limited resampling of one series by p/q, exactly as :func:`detect` does it (for tests)."""
+    r = np.asarray(row, dtype=np.float64)
+    rs = _resampling(r.size, p, q, taps)
+    return (rs.frames(r) @ rs.weights).reshape(-1)[:rs.n_out]
+
+
 @functools.cache
 def _quantile_table() -> NDArray[np.float32]:
     """Standard-normal quantiles at the 65536 mid-probabilities (k + 1/2) / 65536, unit variance."""
@@ -653,7 +403,154 @@ def _quantile_table() -> NDArray[np.float32]:
     return (t / t.std()).astype(np.float32)
 
 
-_BLOCK = 1 << 15
+class _Flicker(NamedTuple):
+    """The lamp's flicker gain 1 + a1 cos(2π f_fl t + φ1) + a2 cos(4π f_fl t + φ2), common to all probes."""
+
+    detector: Detector
+    fs_hz: float
+    phases: FloatArray  # (φ1, φ2) [rad]
+    table: NDArray[np.float32] | None  # one period and a block of the gain, when fs / f_fl is an integer
+    period: int  # samples per period of the table
+
+    @property
+    def on(self) -> bool:
+        """Whether the lamp flickers at all."""
+        return self.detector.flicker_rel > 0 or self.detector.flicker_harmonic_rel > 0
+
+    def gain(self, phase: FloatArray) -> FloatArray:
+        """The gain at flicker phases 2π f_fl t [rad]."""
+        d, ph = self.detector, self.phases
+        return 1.0 + d.flicker_rel * np.cos(phase + ph[0]) + d.flicker_harmonic_rel * np.cos(2.0 * phase + ph[1])
+
+    def apply(self, light: NDArray[np.float32], m0: int, scale: float, table: NDArray[np.float32] | None) -> None:
+        """Multiply ``light`` (output samples m0, m0 + 1, ...) by ``scale`` times the gain, in place.
+
+        ``table`` is :attr:`table` times ``scale`` (or None): one float32 product per sample.
+        """
+        nb = light.size
+        if table is not None:
+            k0 = m0 % self.period
+            light *= table[k0:k0 + nb]
+        elif self.on:
+            phase = 2.0 * math.pi * self.detector.flicker_hz * (np.arange(m0, m0 + nb) / self.fs_hz)
+            light *= (scale * self.gain(phase)).astype(np.float32)
+        else:
+            light *= np.float32(scale)
+
+
+def _flicker(detector: Detector, fs_hz: float, block: int, rng: np.random.Generator) -> _Flicker:
+    """Draw the flicker phases and tabulate one period when fs / f_fl is an integer (up to 2**20 samples)."""
+    phases = rng.uniform(0.0, 2.0 * math.pi, size=2)
+    flicker = _Flicker(detector, fs_hz, phases, None, 0)
+    period = fs_hz / detector.flicker_hz
+    P = round(period)
+    if flicker.on and abs(period - P) < 1e-9 * period and P <= 1 << 20:
+        k = np.arange(P + block) % P
+        return flicker._replace(table=flicker.gain(2.0 * math.pi * k / P).astype(np.float32), period=P)
+    return flicker._replace(period=P)
+
+
+class _Noise(NamedTuple):
+    """White noise of variance e² + k_shot · s (counts², s the light in counts), drawn block by block."""
+
+    electronic_var: float  # e² [counts²]
+    shot_gain: float  # k_shot = r_shot² I0 [counts]
+    quantiles: NDArray[np.float32] | None  # the quantile table, or None for numpy's ziggurat normals
+
+    @property
+    def on(self) -> bool:
+        """Whether any noise is added."""
+        return self.electronic_var > 0 or self.shot_gain > 0
+
+    def add(self, light: NDArray[np.float32], draws: NDArray[np.float32], rng: np.random.Generator) -> None:
+        """Add the noise to ``light`` in place (``draws``: scratch of the same size).
+
+        The shot-noise variance follows the signal block by block (a block lasts ~0.3 ms at 100 kHz;
+        a 10 Hz wave of 10% light modulation changes the light by 0.2% in one); the block's
+        mid-range stands for its mean (max and min are SIMD reductions, mean is not).
+        """
+        nb = light.size
+        level = 0.5 * (float(light.max()) + float(light.min()))
+        sd = math.sqrt(self.electronic_var + self.shot_gain * level)
+        if self.quantiles is not None:  # Gaussian quantiles of 16-bit uniforms: four draws per random word
+            u16 = rng.bit_generator.random_raw((nb + 3) // 4).view(np.uint16)[:nb]
+            np.take(self.quantiles, u16, out=draws, mode="wrap")  # indices < 65536: no bounds check needed
+        else:
+            rng.standard_normal(nb, dtype=np.float32, out=draws)
+        draws *= np.float32(sd)
+        light += draws
+
+
+def _noise(detector: Detector) -> _Noise:
+    """The detector's noise in ADC counts."""
+    lsb = detector.volts_per_count
+    return _Noise(electronic_var=(detector.electronic_noise_v / lsb) ** 2,
+                  shot_gain=detector.shot_noise_rel**2 * (detector.i0_v / lsb),
+                  quantiles=_quantile_table() if detector.noise == "quantile-table" else None)
+
+
+def _digitise_probe(log_light: FloatArray, out: NDArray[np.int16], *, rs: _Resampling, flicker: _Flicker,
+                    noise: _Noise, detector: Detector, rng: np.random.Generator) -> tuple[int, int]:
+    """One probe's counts, written into ``out``: interpolate ln I, exponentiate, lamp, noise, dark, ADC.
+
+    ``log_light`` is ln I [ln counts] on the flow grid. Returns the numbers of saturated and
+    dark-clipped samples.
+    """
+    # interpolate ln I about its mean (float32 then keeps ~1e-7 of the light), scale back after exp
+    c0 = float(np.mean(log_light))
+    scale = math.exp(c0)
+    frames = rs.frames(log_light - c0)
+    table = None if flicker.table is None else flicker.table * np.float32(scale)
+    cmin, cmax = float(detector.adc_min_counts), float(detector.adc_max_counts)
+    dark = np.float32(detector.dark_counts)
+    light_buf = np.empty(rs.block, dtype=np.float32)
+    draws_buf = np.empty(rs.block, dtype=np.float32)
+    frame_buf = np.empty((rs.frames_per_block, rs.p), dtype=np.float32)
+    n_sat = n_clip = 0
+    for f0 in range(0, rs.n_frames, rs.frames_per_block):
+        f1 = min(rs.n_frames, f0 + rs.frames_per_block)
+        m0, m1 = f0 * rs.p, min(rs.n_out, f1 * rs.p)
+        nb = m1 - m0
+        fr = frame_buf[: f1 - f0]
+        np.matmul(frames[f0:f1], rs.weights, out=fr)
+        light = light_buf[:nb]
+        np.exp(fr.reshape(-1)[:nb], out=light)
+        flicker.apply(light, m0, scale, table)
+        if noise.on:
+            noise.add(light, draws_buf[:nb], rng)
+        light += dark
+        np.rint(light, out=light)
+        if light.max() >= cmax or light.min() <= cmin:  # rare: count, then clip (skipped otherwise)
+            n_sat += int(np.count_nonzero(light >= cmax))
+            n_clip += int(np.count_nonzero(light <= cmin))
+            np.clip(light, cmin, cmax, out=light)
+        out[m0:m1] = light
+    return n_sat, n_clip
+
+
+def _warn_if_clipped(sat: FloatArray, clipped: FloatArray, x: FloatArray) -> None:
+    """DataQualityWarning naming each probe with saturated or dark-clipped samples."""
+    if np.any(sat > 0) or np.any(clipped > 0):
+        bad = [f"probe {k} (x = {x[k]:g} m): {100 * sat[k]:.3g}% saturated, {100 * clipped[k]:.3g}% dark-clipped"
+               for k in range(sat.size) if sat[k] > 0 or clipped[k] > 0]
+        warnings.warn("detector clipped samples: " + "; ".join(bad)
+                      + "; lower Detector.i0_v (or use Detector.for_layer) to keep the signal inside the ADC range",
+                      DataQualityWarning, stacklevel=3)
+
+
+def _split_metadata(metadata: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(Recording fields, ``extra`` entries) of :func:`detect`'s ``**metadata`` (with its ``extra=`` dict)."""
+    known = {f.name for f in fields(Recording)} - {"intensity", "fs_hz", "probe_x_m", "source", "extra"}
+    kwargs: dict[str, Any] = {}
+    extra: dict[str, Any] = {}
+    user_extra = metadata.pop("extra", None)
+    if user_extra is not None:
+        if not isinstance(user_extra, Mapping):
+            raise RecordingError(f"extra={user_extra!r} must be a dict of metadata")
+        extra.update(user_extra)
+    for key, v in metadata.items():
+        (kwargs if key in known else extra)[key] = v
+    return kwargs, extra
 
 
 def detect(h_m: ArrayLike, /, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: float,
@@ -730,119 +627,29 @@ def detect(h_m: ArrayLike, /, flow_fs_hz: float, probe_x_m: ArrayLike, *, la_m: 
     fs = _positive("fs_hz", fs_hz)
     ffs = _positive("flow_fs_hz", flow_fs_hz)
     if not isinstance(detector, Detector):
-        raise PhysicsDomainError(f"detector={detector!r} is not a granchute.optics.Detector")
+        raise OptionError(f"detector={detector!r} is not a granchute.optics.Detector")
+    d = detector
     rng = np.random.default_rng(seed)
     p, q = _rational_ratio(fs, ffs)
     n_probes, n_in = h.shape
-    n_out = (n_in * p) // q
-    d = detector
-    lsb = d.volts_per_count
-    cmin, cmax = float(d.adc_min_counts), float(d.adc_max_counts)
-    dark_c = d.dark_counts
-    i0_c = d.i0_v / lsb
-
-    # --- log-intensity on the flow grid, in counts: ln(V0/LSB) + drift(t) - h / L_a (lamp drift is common)
+    rs = _resampling(n_in, p, q, d.interpolation_taps)
+    # ln I on the flow grid, in counts: ln(V0/LSB) + drift(t) - h / L_a (the lamp drift is common)
     drift = _lamp_log_drift(n_in, 1.0 / ffs, d, rng)
-    logi = (math.log(i0_c) + drift)[None, :] - h / la
-    o_min, G = _interpolation_plan(p, q, d.interpolation_taps)
-    n_frames = -(-n_out // p)
-    pad_l = -o_min
-    pad_r = max(0, (n_frames - 1) * q + G.shape[0] + o_min - n_in + 1)
-    # --- flicker, common to all probes: a table of one period when fs / f_fl is an integer
-    phases = rng.uniform(0.0, 2.0 * math.pi, size=2)
-    frames_per_block = max(1, _BLOCK // p)
-    block = frames_per_block * p
-    period = fs / d.flicker_hz
-    has_flicker = d.flicker_rel > 0 or d.flicker_harmonic_rel > 0
-    table: NDArray[np.float32] | None = None
-    P = round(period)
-    if has_flicker and abs(period - P) < 1e-9 * period and P <= 1 << 20:
-        k = np.arange(P + block) % P
-        ph = 2.0 * math.pi * k / P
-        table = (1.0 + d.flicker_rel * np.cos(ph + phases[0])
-                 + d.flicker_harmonic_rel * np.cos(2.0 * ph + phases[1])).astype(np.float32)
-    # --- noise: var = e^2 + k_shot * s (counts^2); scaled to the unit-variance draws
-    e2 = (d.electronic_noise_v / lsb) ** 2
-    k_shot = d.shot_noise_rel**2 * i0_c
-    noisy = e2 > 0 or k_shot > 0
-    ih = d.noise == "quantile-table"
-    qtable = _quantile_table()
-    bitgen = rng.bit_generator
-
-    out = np.empty((n_probes, n_out), dtype=np.int16)
-    s = np.empty(block, dtype=np.float32)
+    log_light = (math.log(d.i0_v / d.volts_per_count) + drift)[None, :] - h / la
+    flicker = _flicker(d, fs, rs.block, rng)
+    noise = _noise(d)
+    out = np.empty((n_probes, rs.n_out), dtype=np.int16)
     n_sat = np.zeros(n_probes, dtype=np.int64)
     n_clip = np.zeros(n_probes, dtype=np.int64)
-    nz = np.empty(block, dtype=np.float32)
-    fr = np.empty((frames_per_block, p), dtype=np.float32)
     for j in range(n_probes):
-        # interpolate ln I about its mean (float32 then keeps ~1e-7 of the light), scale back after exp
-        c0 = float(np.mean(logi[j]))
-        scale = math.exp(c0)
-        W = _frames_view(logi[j] - c0, q, pad_l, pad_r, n_frames=n_frames, width=G.shape[0])
-        table_j = None if table is None else table * np.float32(scale)
-        for f0 in range(0, n_frames, frames_per_block):
-            f1 = min(n_frames, f0 + frames_per_block)
-            m0 = f0 * p
-            m1 = min(n_out, f1 * p)
-            nb = m1 - m0
-            frv = fr[: f1 - f0]
-            np.matmul(W[f0:f1], G, out=frv)
-            sb = s[:nb]
-            np.exp(frv.reshape(-1)[:nb], out=sb)
-            if table_j is not None:
-                k0 = m0 % P
-                sb *= table_j[k0:k0 + nb]
-            elif has_flicker:
-                ph64 = 2.0 * math.pi * d.flicker_hz * (np.arange(m0, m1) / fs)
-                sb *= (scale * (1.0 + d.flicker_rel * np.cos(ph64 + phases[0])
-                                + d.flicker_harmonic_rel * np.cos(2.0 * ph64 + phases[1]))).astype(np.float32)
-            else:
-                sb *= np.float32(scale)
-            offset = dark_c
-            if noisy:
-                # the shot-noise variance follows the signal block by block (a block lasts ~0.3 ms at
-                # 100 kHz; a 10 Hz wave of 10% light modulation changes the light by 0.2% in one);
-                # the block's mid-range stands for its mean (max and min are SIMD reductions, mean is not)
-                level = 0.5 * (float(sb.max()) + float(sb.min()))
-                sd = math.sqrt(e2 + k_shot * level)
-                nzb = nz[:nb]
-                if ih:  # Gaussian quantiles of 16-bit uniforms: four draws per random word
-                    u16 = bitgen.random_raw((nb + 3) // 4).view(np.uint16)[:nb]
-                    np.take(qtable, u16, out=nzb, mode="wrap")  # indices < 65536: no bounds check needed
-                    nzb *= np.float32(sd)
-                else:
-                    rng.standard_normal(nb, dtype=np.float32, out=nzb)
-                    nzb *= np.float32(sd)
-                sb += nzb
-            sb += np.float32(offset)
-            np.rint(sb, out=sb)
-            hi, lo = sb.max(), sb.min()
-            if hi >= cmax or lo <= cmin:  # rare: count, then clip (skipped otherwise)
-                n_sat[j] += np.count_nonzero(sb >= cmax)
-                n_clip[j] += np.count_nonzero(sb <= cmin)
-                np.clip(sb, cmin, cmax, out=sb)
-            out[j, m0:m1] = sb
-    sat = n_sat / n_out
-    clipped = n_clip / n_out
-    if np.any(sat > 0) or np.any(clipped > 0):
-        bad = [f"probe {k} (x = {x[k]:g} m): {100 * sat[k]:.3g}% saturated, {100 * clipped[k]:.3g}% dark-clipped"
-               for k in range(n_probes) if sat[k] > 0 or clipped[k] > 0]
-        warnings.warn("detector clipped samples: " + "; ".join(bad)
-                      + "; lower Detector.i0_v (or use Detector.for_layer) to keep the signal inside the ADC range",
-                      DataQualityWarning, stacklevel=2)
-    known = {f.name for f in fields(Recording)} - {"intensity", "fs_hz", "probe_x_m", "source", "extra"}
-    kwargs: dict[str, Any] = {}
-    extra: dict[str, Any] = {}
-    user_extra = metadata.pop("extra", None)
-    if user_extra is not None:
-        if not isinstance(user_extra, Mapping):
-            raise RecordingError(f"extra={user_extra!r} must be a dict of metadata")
-        extra.update(user_extra)
-    for key, v in metadata.items():
-        (kwargs if key in known else extra)[key] = v
+        n_sat[j], n_clip[j] = _digitise_probe(log_light[j], out[j], rs=rs, flicker=flicker, noise=noise,
+                                              detector=d, rng=rng)
+    sat, clipped = n_sat / rs.n_out, n_clip / rs.n_out
+    _warn_if_clipped(sat, clipped, x)
+    kwargs, extra = _split_metadata(metadata)
     extra.update({"saturated_fraction": sat, "dark_clipped_fraction": clipped,
                   "detector_json": json.dumps(d.to_dict(), sort_keys=True)})
-    kwargs.update(la_m=la, dark_counts=dark_c, volts_per_count=lsb, adc_min_counts=cmin, adc_max_counts=cmax,
+    kwargs.update(la_m=la, dark_counts=d.dark_counts, volts_per_count=d.volts_per_count,
+                  adc_min_counts=float(d.adc_min_counts), adc_max_counts=float(d.adc_max_counts),
                   t0_s=float(t0_s), truth_json=truth_json)
     return Recording(intensity=out, fs_hz=fs, probe_x_m=x, extra=extra, **kwargs)

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "granchute"
-ANALYSIS = ("recording", "signal", "dispersion", "threshold", "fft")
+ANALYSIS = ("recording", "calibration", "signal", "dispersion", "threshold", "fft")
 SIMULATOR = ("chute", "scene", "optics")
 
 # A uses B (DESIGN.md, "The chain"); private helpers (_fileio) and errors are allowed everywhere. The
@@ -18,7 +18,8 @@ ALLOWED = {
     "materials": set(),
     "theory": {"materials"},
     "recording": set(),
-    "optics": {"recording", "materials"},
+    "calibration": set(),
+    "optics": {"recording", "materials", "calibration"},
     "chute": {"theory", "materials", "chute"},
     "scene": {"chute", "optics", "materials", "theory", "recording"},
     "signal": {"recording", "fft"},
@@ -30,7 +31,7 @@ ALLOWED = {
     "planner": {"campaign", "threshold", "theory", "materials", "scene"},
     "report": {"plots", "campaign", "dispersion", "threshold", "signal", "recording", "theory", "materials"},
 }
-FREE = {"errors", "_fileio", "__init__", "__main__", "cli", "_cli_analyze"}
+FREE = {"errors", "_fileio", "_numerics", "__init__", "__main__", "cli", "_cli_analyze"}
 
 
 def _module_files():
