@@ -243,7 +243,8 @@ class Material:
 
     def friction(self, h_m: ArrayLike, u_m_s: ArrayLike, theta_deg: float, *,
                  convention: VelocityConvention = "paper") -> NDArray[Any]:
-        """Effective friction coefficient mu(h, u) implied by the velocity law (REFERENCE §1).
+        """Effective friction coefficient mu(h, u) implied by the velocity law
+        (Forterre & Pouliquen 2003, eq. 4.17 and 6.1; docs/physics.md).
 
         mu = tan delta1 + (tan delta2 - tan delta1) / (1 + beta h / (L (Fr + gamma))),
         with Fr = u / sqrt(g h) (paper) or u / sqrt(g h cos theta) (Gray & Edwards). The slope angle

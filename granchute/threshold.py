@@ -9,9 +9,9 @@ The paper's procedure (Forterre & Pouliquen 2003, §5.2):
    F = a + b f_c^2 (``"even"``, figure 14);
 3. the fit is extrapolated to f_c -> 0: the intercept a is the threshold h_c (or F_c).
 
-Near the threshold f_c^2 grows linearly with F - F_c (REFERENCE §2), which is why the even form
-extrapolates best; the campaign reports it as ``critical_froude`` / ``critical_thickness_m`` and the
-others beside it.
+Near the threshold f_c^2 grows linearly with F - F_c (the viscous cutoff of the linear theory,
+docs/physics.md), which is why the even form extrapolates best; the campaign reports it as
+``critical_froude`` / ``critical_thickness_m`` and the others beside it.
 
 This module is on the analysis side: it works on measured numbers (arrays or the columns
 ``frequency_hz``, ``sigma_per_m``, ``sigma_err_per_m`` of a dispersion table) and never imports
@@ -28,9 +28,9 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
 
-from granchute.errors import ThresholdError
+from granchute._numerics import LinearFit, weighted_least_squares
+from granchute.errors import OptionError, ThresholdError
 
 __all__ = [
     "NEUTRAL_FORMS",
@@ -52,33 +52,20 @@ NEUTRAL_FORMS: tuple[NeutralForm, ...] = ("even", "quadratic", "even-quartic")
 truncation error of the even fit."""
 
 CutoffMethod = Literal["local-quadratic", "linear"]
+CUTOFF_METHODS: tuple[CutoffMethod, ...] = ("local-quadratic", "linear")
 
 
 # ============================================================================ weighted least squares
-def _wls(design: NDArray[np.float64], y: NDArray[np.float64],
-         sigma: NDArray[np.float64] | None) -> tuple[NDArray[np.float64], NDArray[np.float64], float, int]:
-    """Weighted linear least squares: parameters, covariance, chi^2 and degrees of freedom.
+def _linear_fit(design: NDArray[np.float64], y: NDArray[np.float64], sigma: NDArray[np.float64] | None) -> LinearFit:
+    """Weighted linear least squares with the threshold's error model.
 
     With errors given, the covariance is (A^T W A)^-1 (errors taken as absolute), inflated by the
     Birge ratio chi^2/dof only when chi^2 is improbably large (p < 0.01): the scatter then says the
     errors were underestimated or the model misfits. Without errors, the covariance is estimated
     from the residual scatter.
     """
-    n, p = design.shape
-    w = np.ones(n) if sigma is None else 1.0 / np.asarray(sigma, dtype=np.float64)
-    A = design * w[:, None]
-    b = y * w
-    coef_raw, *_ = np.linalg.lstsq(A, b, rcond=None)
-    coef: NDArray[np.float64] = np.asarray(coef_raw, dtype=np.float64)
-    resid = b - A @ coef
-    chi2 = float(resid @ resid)
-    dof = int(n - p)
-    cov: NDArray[np.float64] = np.asarray(np.linalg.pinv(A.T @ A), dtype=np.float64)
-    if sigma is None:
-        cov *= chi2 / dof if dof > 0 else np.nan
-    elif dof > 0 and stats.chi2.sf(chi2, dof) < 0.01:
-        cov *= chi2 / dof
-    return coef, cov, chi2, dof
+    return weighted_least_squares(design, y, sigma=sigma,
+                                  scale="residual" if sigma is None else "birge-if-improbable")
 
 
 # ============================================================================ cutoff frequency
@@ -137,6 +124,8 @@ def cutoff_frequency(frequency_hz: ArrayLike, sigma_per_m: ArrayLike, sigma_err_
         The root and its delta-method 1-sigma error var(f_c) = g^T C g / (dsigma/df)^2, where g is
         the gradient of the fitted sigma(f_c) in its parameters and C their covariance.
     """
+    if method not in CUTOFF_METHODS:
+        raise OptionError(f"method={method!r} is not one of {CUTOFF_METHODS}")
     f = np.asarray(frequency_hz, dtype=np.float64)
     s = np.asarray(sigma_per_m, dtype=np.float64)
     e = None if sigma_err_per_m is None else np.asarray(sigma_err_per_m, dtype=np.float64)
@@ -157,8 +146,6 @@ def cutoff_frequency(frequency_hz: ArrayLike, sigma_per_m: ArrayLike, sigma_err_
         return Cutoff(None, None, method, n, reason=why)
     i = int(down[-1])  # last downward crossing: noise near zero at low f is not the cutoff
     f_lo, f_hi = f[i], f[i + 1]
-    if method not in ("local-quadratic", "linear"):
-        raise ThresholdError(f"method={method!r} is not 'local-quadratic' or 'linear'")
     if method == "linear" or n < 3:
         t = s[i] / (s[i] - s[i + 1])
         fc = f_lo + t * (f_hi - f_lo)
@@ -178,8 +165,9 @@ def cutoff_frequency(frequency_hz: ArrayLike, sigma_per_m: ArrayLike, sigma_err_
     scale = max(f_hi - f_lo, 1e-12)
     u = (fl - x0) / scale
     design = np.vstack([np.ones_like(u), u, u * u]).T
-    coef, cov, _, _ = _wls(design, sl, el)
-    p0, p1, p2 = coef
+    local = _linear_fit(design, sl, el)
+    cov = local.covariance
+    p0, p1, p2 = local.coefficients
     roots = np.roots([p2, p1, p0]) if abs(p2) > 1e-14 * (abs(p1) + abs(p0)) else np.array([-p0 / p1])
     roots = roots[np.isreal(roots)].real
     ub = ((f_lo - x0) / scale, (f_hi - x0) / scale)
@@ -242,7 +230,7 @@ def _design(f: NDArray[np.float64], form: NeutralForm) -> NDArray[np.float64]:
         return np.vstack([np.ones_like(f), f, f * f]).T
     if form == "even-quartic":
         return np.vstack([np.ones_like(f), f * f, f**4]).T
-    raise ThresholdError(f"form={form!r} is not one of {NEUTRAL_FORMS}")
+    raise OptionError(f"form={form!r} is not one of {NEUTRAL_FORMS}")
 
 
 def _design_slope(f: NDArray[np.float64], coef: NDArray[np.float64], form: NeutralForm) -> NDArray[np.float64]:
@@ -287,20 +275,20 @@ def fit_neutral_curve(cutoff_hz: ArrayLike, y: ArrayLike, *, cutoff_err_hz: Arra
             f"add thicknesses (Froude numbers) above the threshold"
         )
     use_errors = ef is not None or np.any(ey > 0)
-    coef, cov, chi2, dof = _wls(A, yy, None)
+    fit = _linear_fit(A, yy, None)
     if use_errors:
-        for _ in range(20):
-            slope = _design_slope(f, coef, form)
+        for _ in range(20):  # effective variance: the slope at the current fit carries the errors of f_c
+            slope = _design_slope(f, fit.coefficients, form)
             sig2 = ey**2 + (0.0 if ef is None else (slope * ef) ** 2)
-            sig = np.sqrt(np.maximum(sig2, 1e-300))
-            new, cov, chi2, dof = _wls(A, yy, sig)
-            if np.allclose(new, coef, rtol=1e-12, atol=0):
-                coef = new
+            new = _linear_fit(A, yy, np.sqrt(np.maximum(sig2, 1e-300)))
+            converged = np.allclose(new.coefficients, fit.coefficients, rtol=1e-12, atol=0)
+            fit = new
+            if converged:
                 break
-            coef = new
+    coef, cov = fit.coefficients, fit.covariance
     return NeutralFit(form=form, coefficients=coef, covariance=cov, intercept=float(coef[0]),
                       intercept_err=float(math.sqrt(cov[0, 0])) if np.isfinite(cov[0, 0]) else math.nan,
-                      chi2=chi2, dof=dof)
+                      chi2=fit.chi2, dof=fit.dof)
 
 
 # ============================================================================ threshold per angle

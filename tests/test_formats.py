@@ -1,5 +1,6 @@
 """Recording formats: round trips, foreign files, overrides, chunked and mapped reading, bad files, atomic writes."""
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -24,11 +25,35 @@ from granchute.recording import (
 
 ROOT = Path(__file__).resolve().parents[1]
 
+
+def _needs(suffix: str, opts: dict | None = None) -> str | None:
+    """The optional package (of granchute[io]) that a format and its writer options need, if any."""
+    if suffix == ".tdms":
+        return "nptdms"
+    if suffix in (".h5", ".hdf5") or (suffix == ".mat" and (opts or {}).get("version") == "7.3"):
+        return "h5py"
+    return None
+
+
+def _io(suffix: str, *values, opts: dict | None = None, id: str | None = None):
+    """A parameter ``(suffix, *values)`` skipped, with the reason, when its format's extra is missing."""
+    module = _needs(suffix, opts)
+    missing = module is not None and importlib.util.find_spec(module) is None
+    return pytest.param(suffix, *values, id=id,
+                        marks=pytest.mark.skipif(missing, reason=f"{suffix} needs {module}: install granchute[io]"))
+
+
+def _require_io(module: str) -> None:
+    """Skip the calling test, with the reason, when ``module`` (of granchute[io]) is not installed."""
+    pytest.importorskip(module, reason=f"needs {module}: install granchute[io]")
+
+
 # (suffix, writer options): every registered writer and its variants
-VARIANTS = [(".npz", {}), (".npz", {"compress": True}), (".csv", {}), (".csv", {"time_column": True}),
-            (".tdms", {}), (".mat", {}), (".mat", {"version": "7.3"}), (".h5", {}), (".h5", {"chunks": True}),
-            (".hdf5", {"compression": "gzip"})]
-IDS = [f"{s}{'-' + '-'.join(f'{k}={v}' for k, v in o.items()) if o else ''}" for s, o in VARIANTS]
+_VARIANTS = [(".npz", {}), (".npz", {"compress": True}), (".csv", {}), (".csv", {"time_column": True}),
+             (".tdms", {}), (".mat", {}), (".mat", {"version": "7.3"}), (".h5", {}), (".h5", {"chunks": True}),
+             (".hdf5", {"compression": "gzip"})]
+VARIANTS = [_io(s, o, opts=o, id=f"{s}{'-' + '-'.join(f'{k}={v}' for k, v in o.items()) if o else ''}")
+            for s, o in _VARIANTS]
 
 
 def _rec(dtype=np.int16, n=5003, n_probes=3, **kw):
@@ -68,7 +93,7 @@ def test_every_suffix_is_registered_for_reading_and_writing():
     assert set(READERS) == set(WRITERS) == set(FORMATS) == {".npz", ".csv", ".tdms", ".mat", ".h5", ".hdf5"}
 
 
-@pytest.mark.parametrize(("suffix", "opts"), VARIANTS, ids=IDS)
+@pytest.mark.parametrize(("suffix", "opts"), VARIANTS)
 def test_round_trip_is_identical(tmp_path, suffix, opts):
     rec = _rec()
     path = write_recording(rec, tmp_path / f"run{suffix}", **opts)
@@ -77,13 +102,13 @@ def test_round_trip_is_identical(tmp_path, suffix, opts):
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int32])
-@pytest.mark.parametrize("suffix", [".npz", ".csv", ".tdms", ".mat", ".h5"])
+@pytest.mark.parametrize("suffix", [_io(s) for s in (".npz", ".csv", ".tdms", ".mat", ".h5")])
 def test_round_trip_keeps_float_and_wide_dtypes(tmp_path, suffix, dtype):
     rec = _rec(dtype=dtype, n=301, n_probes=1, dark_counts=0.5, extra={"saturated_fraction": np.zeros(1)})
     assert_same(rec, read_recording(write_recording(rec, tmp_path / f"run{suffix}")))
 
 
-@pytest.mark.parametrize(("suffix", "opts"), VARIANTS, ids=IDS)
+@pytest.mark.parametrize(("suffix", "opts"), VARIANTS)
 def test_header_and_chunks_match_the_whole(tmp_path, suffix, opts):
     rec = _rec()
     path = write_recording(rec, tmp_path / f"run{suffix}", **opts)
@@ -100,7 +125,7 @@ def test_header_and_chunks_match_the_whole(tmp_path, suffix, opts):
         assert whole.dtype == hdr.dtype == rec.intensity.dtype
 
 
-@pytest.mark.parametrize("suffix", [".npz", ".h5"])
+@pytest.mark.parametrize("suffix", [_io(".npz"), _io(".h5")])
 def test_mmap_maps_the_samples(tmp_path, suffix):
     rec = _rec()
     path = write_recording(rec, tmp_path / f"run{suffix}")
@@ -115,6 +140,7 @@ def test_mmap_refuses_what_cannot_be_mapped(tmp_path):
         read_recording(write_recording(rec, tmp_path / "run.csv"), mmap=True)
     with pytest.raises(RecordingError, match="compressed .npz cannot be memory-mapped"):
         read_recording(write_recording(rec, tmp_path / "z.npz", compress=True), mmap=True)
+    _require_io("h5py")
     with pytest.raises(RecordingError, match="chunked or compressed"):
         read_recording(write_recording(rec, tmp_path / "c.h5", chunks=True), mmap=True)
 
@@ -130,6 +156,7 @@ def test_fortran_ordered_npz_reads_in_chunks(tmp_path):
 
 # ------------------------------------------------------------------ foreign files
 def test_tdms_from_nptdms_own_writer_takes_fs_from_wf_increment(tmp_path):
+    _require_io("nptdms")
     from nptdms import ChannelObject, GroupObject, TdmsWriter
 
     path = tmp_path / "labview.tdms"
@@ -148,6 +175,7 @@ def test_tdms_from_nptdms_own_writer_takes_fs_from_wf_increment(tmp_path):
 
 
 def test_tdms_without_wf_increment_or_x_m_needs_flags(tmp_path):
+    _require_io("nptdms")
     from nptdms import ChannelObject, GroupObject, TdmsWriter
 
     path = tmp_path / "bare.tdms"
@@ -163,6 +191,7 @@ def test_tdms_without_wf_increment_or_x_m_needs_flags(tmp_path):
 
 
 def test_tdms_with_two_groups_asks_which(tmp_path):
+    _require_io("nptdms")
     from nptdms import ChannelObject, TdmsWriter
 
     path = tmp_path / "two.tdms"
@@ -203,12 +232,12 @@ def test_mat_v5_from_scipy_and_v73_from_h5py_layout(tmp_path):
     assert read_recording(one).intensity.shape == (1, 5)
 
 
-def test_command_line_overrides_take_precedence(tmp_path):
-    for suffix in (".csv", ".tdms", ".mat", ".h5"):
-        path = write_recording(_rec(), tmp_path / f"run{suffix}")
-        rec = read_recording(path, la_m=1.46e-3, forcing_hz=5.0, probe_x_m=[0.1, 0.2, 0.3], theta_deg=None)
-        assert rec.la_m == 1.46e-3 and rec.forcing_hz == 5.0 and rec.theta_deg == 29.0
-        np.testing.assert_array_equal(rec.probe_x_m, [0.1, 0.2, 0.3])
+@pytest.mark.parametrize("suffix", [_io(s) for s in (".csv", ".tdms", ".mat", ".h5")])
+def test_command_line_overrides_take_precedence(tmp_path, suffix):
+    path = write_recording(_rec(), tmp_path / f"run{suffix}")
+    rec = read_recording(path, la_m=1.46e-3, forcing_hz=5.0, probe_x_m=[0.1, 0.2, 0.3], theta_deg=None)
+    assert rec.la_m == 1.46e-3 and rec.forcing_hz == 5.0 and rec.theta_deg == 29.0
+    np.testing.assert_array_equal(rec.probe_x_m, [0.1, 0.2, 0.3])
     with pytest.raises(RecordingError, match="cannot override 'la_mm'"):
         read_recording(path, la_mm=3.7)
 
@@ -291,7 +320,7 @@ def test_probe_count_mismatch(tmp_path):
         read_header(tmp_path / "np.npz")
 
 
-@pytest.mark.parametrize("suffix", [".npz", ".h5", ".mat", ".tdms", ".csv"])
+@pytest.mark.parametrize("suffix", [_io(s) for s in (".npz", ".h5", ".mat", ".tdms", ".csv")])
 def test_nan_samples_name_the_channel_and_sample(tmp_path, suffix):
     rec = _rec(dtype=np.float64, n=2000)
     rec.intensity[1, 1234] = np.nan
@@ -324,17 +353,26 @@ def test_dark_and_saturated_channels_warn(tmp_path):
     assert "channel 1 (x = 0.2 m) is dark" in text and "channel 2 (x = 0.3 m) is saturated" in text
 
 
-@pytest.mark.parametrize("bad", ["complex", "str", "bool"])
+WRONG_DTYPES = {"complex": np.ones((2, 5), complex), "str": np.array([["a"] * 5] * 2), "bool": np.ones((2, 5), bool)}
+
+
+@pytest.mark.parametrize("bad", sorted(WRONG_DTYPES))
 def test_wrong_dtype(tmp_path, bad):
-    data = {"complex": np.ones((2, 5), complex), "str": np.array([["a"] * 5] * 2), "bool": np.ones((2, 5), bool)}[bad]
+    data = WRONG_DTYPES[bad]
     np.savez(tmp_path / "dt.npz", intensity=data, fs_hz=1.0, probe_x_m=[0.0, 1.0])
     with pytest.raises(RecordingError, match=r"dt.npz: intensity has dtype .* expected int16 counts or float"):
         read_recording(tmp_path / "dt.npz")
     path = _write(tmp_path / "dt.csv", "# intensity_dtype = complex128\n" + GOOD_CSV)
     with pytest.raises(RecordingError, match="dt.csv: intensity_dtype = 'complex128'"):
         read_recording(path)
+
+
+@pytest.mark.parametrize("bad", sorted(WRONG_DTYPES))
+def test_wrong_dtype_in_hdf5(tmp_path, bad):
+    _require_io("h5py")
     import h5py
 
+    data = WRONG_DTYPES[bad]
     with h5py.File(tmp_path / "dt.h5", "w") as f:
         f["intensity"] = data if bad != "str" else data.astype("S1")
     with pytest.raises(RecordingError, match=r"dt.h5: .*dtype"):
@@ -383,6 +421,7 @@ def test_a_bad_source_leaves_no_output(tmp_path, name):
 
 
 def test_convert_applies_overrides(tmp_path):
+    _require_io("h5py")
     src = _write(tmp_path / "nofs.csv", BAD_FILES["nofs.csv"])
     path = convert_recording(src, tmp_path / "ok.h5", fs_hz=1000.0, la_m=3.7e-3)
     rec = read_recording(path)
@@ -390,7 +429,7 @@ def test_convert_applies_overrides(tmp_path):
 
 
 # ------------------------------------------------------------------ atomic writes
-@pytest.mark.parametrize(("suffix", "opts"), VARIANTS, ids=IDS)
+@pytest.mark.parametrize(("suffix", "opts"), VARIANTS)
 def test_interrupted_write_leaves_no_file(tmp_path, monkeypatch, suffix, opts):
     import granchute.recording._csv as gcsv
 
@@ -472,8 +511,8 @@ CHILD = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize(("suffix", "mode"), [(".npz", "chunks"), (".h5", "chunks"), (".tdms", "chunks"),
-                                             (".npz", "whole")])
+@pytest.mark.parametrize(("suffix", "mode"), [_io(".npz", "chunks"), _io(".h5", "chunks"), _io(".tdms", "chunks"),
+                                             _io(".npz", "whole")])
 def test_chunked_reading_has_bounded_memory(tmp_path, suffix, mode):
     """A child process sums a 96 MiB file chunk by chunk; its peak RSS grows by less than a quarter of the file.
 
@@ -501,6 +540,7 @@ def test_chunked_reading_has_bounded_memory(tmp_path, suffix, mode):
 
 
 def test_tdms_channels_that_disagree_are_named(tmp_path):
+    _require_io("nptdms")
     from nptdms import ChannelObject, TdmsWriter
 
     path = tmp_path / "odd.tdms"

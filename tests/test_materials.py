@@ -17,7 +17,7 @@ from granchute.materials import (
 
 
 def test_hstop_matches_paper_caption_value_at_29_deg():
-    # Forterre & Pouliquen (2003) REFERENCE §2: the caption's fit gives h_stop(29 deg) = 0.43 mm.
+    # Forterre & Pouliquen (2003), figure 3: the caption's fit gives h_stop(29 deg) = 0.43 mm.
     assert GLASS_BEADS.hstop_m(29.0) * 1e3 == pytest.approx(0.43, abs=0.005)
 
 
@@ -84,7 +84,7 @@ def test_presets_carry_the_papers_values():
     assert (GLASS_BEADS.d_m, GLASS_BEADS.L_over_d, GLASS_BEADS.beta, GLASS_BEADS.gamma) == (0.5e-3, 1.65, 0.136, 0.0)
     assert GLASS_BEADS.la_m == pytest.approx(7.40 * 0.5e-3)
     assert (SAND.d_m, SAND.L_over_d, SAND.beta, SAND.gamma) == (0.8e-3, 2.03, 0.65, 0.77)
-    assert SAND.la_m == pytest.approx(1.46e-3, abs=1e-5)  # REFERENCE §5: L_a = 1.46 mm for sand
+    assert SAND.la_m == pytest.approx(1.46e-3, abs=1e-5)  # figure 4: L_a = 1.82 d = 1.46 mm
 
 
 def test_user_material_from_toml(tmp_path):

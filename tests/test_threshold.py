@@ -99,7 +99,7 @@ def test_runs_without_cutoff_are_reported_not_fitted():
 
 
 def test_sand_sigma_max_equation_peaks_near_froude_0_6():
-    # REFERENCE §1: the paper's text says sigma_max decreases with F for F >~ 0.25, but eq. 6.3 peaks near 0.6.
+    # Forterre & Pouliquen (2003): the text says sigma_max decreases with F for F >~ 0.25, but eq. 6.3 peaks near 0.6.
     F = np.linspace(0.15, 1.5, 136)
     for theta in (32.0, 34.0, 36.0):
         s = T.sigma_max_per_m(SAND, theta, F)
@@ -113,3 +113,13 @@ def test_theory_stability_diagram_matches_closed_forms():
     df = T.stability_diagram(GLASS_BEADS, [24.0, 26.0, 29.0])
     np.testing.assert_allclose(df["critical_froude"], 2 / 3)
     assert df["critical_thickness_m"].iloc[1] * 1e3 == pytest.approx(5.64, abs=5e-3)
+
+
+def test_misused_options_are_option_errors():
+    from granchute.errors import OptionError
+
+    f, s = [1.0, 2.0, 3.0, 4.0], [0.3, 0.1, -0.1, -0.3]
+    with pytest.raises(OptionError, match="local-quadratic"):
+        cutoff_frequency(f, s, method="spline")  # type: ignore[arg-type]
+    with pytest.raises(OptionError, match="even"):
+        fit_neutral_curve([1.0, 2.0, 3.0], [0.5, 0.6, 0.7], form="cubic")  # type: ignore[arg-type]

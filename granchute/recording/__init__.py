@@ -2,7 +2,7 @@
 
 A :class:`Recording` holds ``intensity`` of shape (n_probes, n_samples) (int16 ADC counts or float
 volts/counts), the sampling rate ``fs_hz``, the probe positions ``probe_x_m`` (downstream of the
-forcing nozzle) and optional metadata named as in DESIGN.md (the Recording contract).
+forcing nozzle) and optional metadata named as in the Recording contract (docs/formats.md).
 
 Formats, registered by file suffix in :data:`READERS` and :data:`WRITERS` (and :data:`FORMATS`):
 

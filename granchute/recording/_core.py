@@ -2,7 +2,7 @@
 
 A :class:`Recording` holds ``intensity`` of shape (n_probes, n_samples) (int16 ADC counts or float
 volts/counts), the sampling rate ``fs_hz``, the probe positions ``probe_x_m`` (downstream of the
-forcing nozzle) and optional metadata named as in DESIGN.md.
+forcing nozzle) and optional metadata named as in the Recording contract (docs/formats.md).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ METADATA_KEYS: tuple[str, ...] = (
     "la_m", "forcing_hz", "dark_counts", "volts_per_count", "adc_min_counts", "adc_max_counts",
     "theta_deg", "h_m", "material", "t0_s", "truth_json",
 )
-"""Optional metadata names, shared by every file format (DESIGN.md, Recording contract)."""
+"""Optional metadata names, shared by every file format (docs/formats.md, the Recording contract)."""
 
 _SCALAR_FLOAT_KEYS = ("la_m", "forcing_hz", "volts_per_count", "adc_min_counts", "adc_max_counts",
                       "theta_deg", "h_m", "t0_s")
@@ -66,7 +66,7 @@ def _check_scalar(name: str, value: Any, source: str) -> float | None:
 
 @dataclass(frozen=True, eq=False)
 class Recording:
-    """Photodetector traces of several probes and their metadata (DESIGN.md, Recording contract).
+    """Photodetector traces of several probes and their metadata (docs/formats.md, the Recording contract).
 
     Attributes
     ----------
