@@ -555,3 +555,14 @@ def test_tdms_channels_that_disagree_are_named(tmp_path):
                          ChannelObject("g", "ai1", np.arange(10.0), properties={"wf_increment": 2e-3, "x_m": 0.2})])
     with pytest.raises(RecordingError, match=r"rates.tdms: channel 'ai1' has wf_increment=0.002 .*resample"):
         read_recording(path2)
+
+
+def test_misused_options_are_option_errors(tmp_path):
+    from granchute.errors import OptionError
+
+    with pytest.raises(OptionError, match="version"):
+        write_recording(_rec(), tmp_path / "run.mat", version="4")
+    assert not (tmp_path / "run.mat").exists()
+    path = write_recording(_rec(), tmp_path / "run.npz")
+    with pytest.raises(OptionError, match="chunk_samples"):
+        list(iter_chunks(path, chunk_samples=0))

@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from granchute.errors import RecordingError
+from granchute.errors import OptionError, RecordingError
 from granchute.recording._core import (
     METADATA_KEYS,
     PER_PROBE_KEYS,
@@ -220,9 +220,11 @@ def iter_chunks(path: str | Path, *, chunk_samples: int = 1 << 20,
     RecordingError
         As for :func:`read_recording`, raised at the block where the problem is (NaN samples name
         the sample index). Warnings about dark or saturated channels come after the last block.
+    OptionError
+        When ``chunk_samples`` is not a positive integer.
     """
     if not (isinstance(chunk_samples, int | np.integer) and chunk_samples > 0):
-        raise RecordingError(f"chunk_samples={chunk_samples!r} must be a positive integer (e.g. 1 << 20)")
+        raise OptionError(f"chunk_samples={chunk_samples!r} must be a positive integer (e.g. 1 << 20)")
     path = Path(path)
     fmt = FORMATS[_suffix(path, FORMATS)]
     tdms_opts = {"group": overrides.pop("group")} if "group" in overrides else {}

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from granchute._fileio import atomic_path
-from granchute.errors import RecordingError, require
+from granchute.errors import OptionError, RecordingError, require
 from granchute.recording._core import Recording, RecordingHeader, existing_file, flat_metadata, recording_from_arrays
 
 __all__ = ["iter_mat_chunks", "read_mat", "read_mat_header", "write_mat"]
@@ -67,7 +67,7 @@ def write_mat(rec: Recording, path: str | Path, *, version: MatVersion = "5") ->
                 savemat(fh, payload, format="5", do_compression=False, oned_as="row")
         return path
     if version != "7.3":
-        raise RecordingError(f"version={version!r} is not one of ('5', '7.3')")
+        raise OptionError(f"version={version!r} is not one of ('5', '7.3')")
     h5py: Any = require("h5py", extra="io", feature="writing MAT v7.3 recordings")
     from granchute.recording._csv import _write_blocks
 
