@@ -516,7 +516,8 @@ CHILD = textwrap.dedent("""
 def test_chunked_reading_has_bounded_memory(tmp_path, suffix, mode):
     """A child process sums a 96 MiB file chunk by chunk; its peak RSS grows by less than a quarter of the file.
 
-    The control (``whole``) reads it at once in the same child and must grow by more than the file.
+    The control (``whole``) reads it at once in the same child and must grow by about the file (more
+    than 90% of it: memory the child already holds, freed by the reader's imports, can take a few pages).
     """
     n = 1 << 24  # 3 probes x 16 Mi samples x int16 = 96 MiB
     inten = np.empty((3, n), dtype=np.int16)
@@ -534,7 +535,7 @@ def test_chunked_reading_has_bounded_memory(tmp_path, suffix, mode):
     assert eval(total) == expect  # the child read every sample
     grown_kib = int(peak) - int(base)  # KiB
     if mode == "whole":
-        assert grown_kib > size_kib, (grown_kib, size_kib)
+        assert grown_kib > 0.9 * size_kib, (grown_kib, size_kib)
     else:
         assert grown_kib < size_kib / 4, (grown_kib, size_kib)
 
