@@ -24,7 +24,7 @@ USES = {
     "signal": {"recording"},
     "dispersion": {"signal"},
     "threshold": {"dispersion"},
-    "optics": {"recording"},
+    "optics": {"recording", "calibration"},
     "chute": {"theory", "materials"},
     "scene": {"chute", "optics", "materials"},
     "campaign": {"scene", "dispersion", "threshold"},
