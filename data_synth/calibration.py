@@ -54,7 +54,7 @@ class CalibrationData:
 def calibration_points(h_m: ArrayLike, *, la_m: float, layer: Sequence[str] | str = "static",
                        detector: Detector | None = None, duration_s: float = 0.05, h_err_mm: float = 0.0,
                        flow_noise_mm: float = 0.05, seed: int | None = None) -> CalibrationData:
-    """Record each layer and return its mean light: synthetic data for :func:`granchute.optics.fit_calibration`.
+    """Record each layer and return its mean light: synthetic data for :func:`granchute.calibration.fit_calibration`.
 
     Parameters
     ----------

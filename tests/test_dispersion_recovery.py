@@ -207,7 +207,7 @@ def test_cli_missing_and_corrupt_files_exit_1_in_one_line(tmp_path):
 def test_analyze_imports_no_simulator_and_no_fft_planning_library():
     code = ("import sys; from granchute.cli import main; "
             "sys.argv=['granchute']; "
-            "import granchute.dispersion, granchute._cli_analyze; "
+            "import granchute.dispersion, granchute.cli.analyze; "
             "bad=[m for m in ('granchute.optics','granchute.scene','granchute.chute','pyfftw') "
             "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -6,6 +6,7 @@ chain: A may use B and whatever B may use (the transitive closure of :data:`USES
 """
 
 import ast
+import importlib.util
 import os
 import subprocess
 import sys
@@ -46,7 +47,7 @@ RESULT_TYPES = {"theory", "recording", "calibration", "signal", "dispersion", "t
 
 ANALYSIS = ("recording", "calibration", "signal", "dispersion", "threshold", "rheology")
 SIMULATOR = ("chute", "scene", "optics")
-ALIASES = {"_cli_analyze": "cli", "__main__": "cli", "_theory_branches": "theory"}
+ALIASES = {"__main__": "cli", "_theory_branches": "theory"}
 """Modules that belong to another one's job."""
 
 
@@ -186,10 +187,16 @@ def test_the_map_keeps_the_analysis_side_off_the_simulator():
     assert not bad, bad  # with the dynamic test above: no analysis module loads the simulator, transitively
 
 
+OPTIONAL_MODULES = {"granchute.chute._numba": "numba"}
+"""Modules that exist to use an optional extra (granchute[fast]), and the package each needs."""
+
+
 def test_import_has_no_side_effects(tmp_path):
     modules = sorted({f"granchute.{p.relative_to(PKG).with_suffix('').as_posix().replace('/', '.')}"
                       for p in PKG.rglob("*.py") if p.name not in ("__init__.py", "__main__.py")}
                      | {"granchute", "granchute.chute", "granchute.recording"})
+    # modules that are an optional extra's own code import only where the extra is installed
+    modules = [m for m in modules if importlib.util.find_spec(OPTIONAL_MODULES.get(m, "numpy")) is not None]
     code = ("import importlib, logging, os, sys; "
             f"[importlib.import_module(m) for m in {modules!r}]; "
             "assert not logging.getLogger().handlers, 'logging configured at import'")
