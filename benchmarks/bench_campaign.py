@@ -1,4 +1,4 @@
-"""Benchmark: the minimal campaign of DESIGN.md end to end, where its time goes, and error against run time.
+"""Benchmark: the minimal campaign of docs/cli.md end to end, where its time goes, and error against run time.
 
 Run:  python benchmarks/bench_campaign.py [--durations 1,2,5,10] [--workers 2] [--out benchmarks/results]
 

@@ -26,7 +26,7 @@
 # viscous model and α = 1, $F_c = 2/3$ and $h_c = (2/3)(\sqrt{\cos\theta}/\beta)\,h_{stop}(\theta)$
 # = 1.955 mm at 29°. This tutorial runs a small campaign (4 flows × 7 frequencies, 4 s records) in
 # well under a minute; `granchute campaign data_synth/campaigns/beads-29deg.toml -o OUTDIR` runs
-# the full one of DESIGN.md.
+# the full one of `docs/cli.md`.
 
 # %%
 import tempfile

@@ -13,7 +13,7 @@ from granchute.errors import PhysicsDomainError
 @pytest.mark.parametrize("name", sorted(k for k in fz.WAVEFORMS if k != "user"))
 @pytest.mark.parametrize("f_hz", [1.0, 3.0, 12.0])
 def test_registered_waveforms_have_the_requested_fundamental(name, f_hz):
-    """amplitude_mm is the amplitude of the fundamental of dh at x = 0 (DESIGN.md)."""
+    """amplitude_mm is the amplitude of the fundamental of dh at x = 0 (docs/cli.md, scene TOML)."""
     s = fz.make_forcing(name, f_hz, 2.5e-4)
     t = np.arange(4000) / (4000 * f_hz)  # one period
     y = s.evaluate(t)

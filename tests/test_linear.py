@@ -57,7 +57,7 @@ def test_noise_propagates_bin_by_bin(beads):
 
 
 def test_branch_is_the_downstream_kinematic_root_never_the_upstream_growing_one(beads):
-    """The cubic has three roots; the propagator uses the continuation of k = w/c0 (REFERENCE §2)."""
+    """The cubic has three roots; the propagator uses the continuation of k = w/c0 (docs/physics.md)."""
     f = np.array([0.01, 0.5, 2.0, 8.0, 30.0, 200.0])
     tr = transfer(beads, f)
     w = beads.omega_dimless(f)

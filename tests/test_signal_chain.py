@@ -1,6 +1,6 @@
 """granchute.signal: counts → δh, harmonic extraction at the Cramér–Rao bound, extremes, log bias.
 
-Reference values: REFERENCE.md §5 (Cramér–Rao bounds var(Â) = 2s²/N, var(φ̂) = 2s²/(N A²); the
+Reference values: docs/signal.md (Cramér–Rao bounds var(Â) = 2s²/N, var(φ̂) = 2s²/(N A²); the
 additive-noise log bias ≈ +r² on the fundamental's amplitude, +1.2 % at r = 0.1; block averaging
 divides it by the block length).
 """
@@ -328,7 +328,7 @@ def test_error_messages_name_the_value():
 # ------------------------------------------------------------------ sand-like attenuation
 @pytest.mark.parametrize("r", [0.05, 0.1])
 def test_sand_like_log_bias_measured_and_removed_by_block_averaging(r):
-    """I at 1.5 % of I0, additive noise r: bias ≈ +r² without averaging (REFERENCE §5: +1.2 % at
+    """I at 1.5 % of I0, additive noise r: bias ≈ +r² without averaging (docs/signal.md, "Log bias": +1.2 % at
     r = 0.1), and r²/B with B = 50 samples averaged before the log."""
     fs, n, f0 = 100000.0, 1_000_000, 5.0
     t = np.arange(n) / fs
@@ -344,7 +344,7 @@ def test_sand_like_log_bias_measured_and_removed_by_block_averaging(r):
         H = signal.extract_harmonics(d, f0_hz=f0, harmonics=2)
         bias[b] = H.amplitude[0, 0] / a_ln - 1
         assert abs(bias[b]) > 0 and np.isfinite(bias[b])
-    assert 0.3 * r**2 < bias[1] < 1.5 * r**2 + 1e-3  # measured; no larger than REFERENCE §5 says
+    assert 0.3 * r**2 < bias[1] < 1.5 * r**2 + 1e-3  # measured; no larger than docs/signal.md says
     assert abs(bias[50]) < max(3 * r**2 / 50, 5e-4)  # averaging before the log removes it
 
 

@@ -50,7 +50,7 @@ def test_critical_froude_closed_form_equals_root_of_criterion_for_sand(alpha, th
 
 
 def test_critical_thickness_glass_beads():
-    # REFERENCE §1: h_c = (2/3)(sqrt(cos theta)/beta) h_stop: 1.955 mm at 29 deg, 5.64 mm at 26 deg.
+    # docs/physics.md: h_c = (2/3)(sqrt(cos theta)/beta) h_stop: 1.955 mm at 29 deg, 5.64 mm at 26 deg.
     assert T.critical_thickness_m(GLASS_BEADS, 29.0) * 1e3 == pytest.approx(1.955, abs=5e-4)
     assert T.critical_thickness_m(GLASS_BEADS, 26.0) * 1e3 == pytest.approx(5.64, abs=5e-3)
 
@@ -137,7 +137,7 @@ def test_phase_velocity_tends_to_gravity_speed_at_high_frequency_inviscid(F):
 
 
 def test_viscous_branch_joins_the_diffusive_root_at_high_frequency():
-    # REFERENCE §2: at realistic Re the growing branch becomes k ~ sqrt(i Re w): v_phi grows without bound.
+    # docs/physics.md: at realistic Re the growing branch becomes k ~ sqrt(i Re w): v_phi grows without bound.
     w = np.array([1e4, 1e6])
     k = T.spatial_branch(w, froude=1.02, a=BEADS_29.coeffs.a, b=BEADS_29.coeffs.b, inv_re=BEADS_29.inv_reynolds)
     diffusive = np.sqrt(1j * w / BEADS_29.inv_reynolds)
@@ -146,12 +146,12 @@ def test_viscous_branch_joins_the_diffusive_root_at_high_frequency():
 
 # ----------------------------------------------------------------------------- viscous cutoff
 def test_cutoff_matches_design_value_for_beads_at_29_deg():
-    # DESIGN.md: f_c = 8.37 Hz for glass beads at 29 deg, F = 1.02 (granchute's nu convention).
+    # docs/cli.md: f_c = 8.37 Hz for glass beads at 29 deg, F = 1.02 (granchute's nu convention).
     assert T.cutoff_frequency_hz(BEADS_29) == pytest.approx(8.37, abs=0.005)
 
 
 def test_cutoff_matches_reference_closed_form_for_beads():
-    # REFERENCE §2: w_c^2 = (9/2)(beta g cos^2 / (h_stop sin)) a F (1 + 1/F)^2 (3F/2 - 1).
+    # docs/physics.md: w_c^2 = (9/2)(beta g cos^2 / (h_stop sin)) a F (1 + 1/F)^2 (3F/2 - 1).
     th = math.radians(29.0)
     F, a = 1.02, BEADS_29.coeffs.a
     wc2 = 4.5 * 0.136 * GRAVITY_M_S2 * math.cos(th) ** 2 / (GLASS_BEADS.hstop_m(29.0) * math.sin(th))
@@ -310,7 +310,7 @@ def test_negative_frequency_is_refused():
 
 
 def test_measured_base_state_uses_measured_froude():
-    # the paper's run: h = 5.3 mm, u = 21.7 cm/s at 29 deg gives F = 1.02 (REFERENCE §2)
+    # the paper's run: h = 5.3 mm, u = 21.7 cm/s at 29 deg gives F = 1.02 (docs/physics.md)
     st = T.flow_state(GLASS_BEADS, 29.0, h_m=5.3e-3, u_m_s=0.217)
     assert st.froude == pytest.approx(1.02, abs=0.01)
     assert st.h_m == 5.3e-3 and st.u_m_s == 0.217
