@@ -1,4 +1,4 @@
-"""The dimensionless dispersion relation of the linear theory: its polynomials, their roots, and its branches.
+"""The dimensionless dispersion relation of the linear theory: its coefficients, polynomials, roots and branches.
 
 Perturbations go as exp i(k x - omega t) in the variables of Forterre & Pouliquen (2003) §4.2. The spatial
 problem k~(omega~) is a quadratic (inviscid, eq. 4.12) or a cubic (with the viscous term of Gray & Edwards
@@ -12,13 +12,17 @@ from __future__ import annotations
 import cmath
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from granchute.errors import BranchError, PhysicsDomainError
+from granchute.materials import Material, VelocityConvention, get_material
 
-__all__ = ["spatial_branch", "spatial_polynomial", "temporal_branch"]
+__all__ = ["Coefficients", "friction_coefficients", "pouliquen_coefficients", "spatial_branch", "spatial_polynomial",
+           "temporal_branch"]
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -39,6 +43,77 @@ def _check_alpha(alpha: float) -> float:
             f"alpha={alpha!r} must be >= 1 (alpha = <u^2>/<u>^2: 1 plug flow, 5/4 Bagnold, 4/3 linear)"
         )
     return a
+
+
+# =============================================================================== coefficients
+@dataclass(frozen=True)
+class Coefficients:
+    """Dimensionless friction derivatives at the base state (Forterre & Pouliquen 2003, eq. 4.10).
+
+    Attributes
+    ----------
+    a : float
+        (d mu / d u~) at the base state.
+    b : float
+        (d mu / d h~) at the base state.
+    """
+
+    a: float
+    b: float
+
+    @property
+    def c0(self) -> float:
+        """Kinematic wave speed c0~ = 1 - b/a (eq. 4.14)."""
+        return 1.0 - self.b / self.a
+
+
+def friction_coefficients(mu: Callable[[Any, Any], Any], h0_m: float, u0_m_s: float, *,
+                          dmu_du: Callable[[float, float], float] | None = None,
+                          dmu_dh: Callable[[float, float], float] | None = None) -> Coefficients:
+    """Coefficients a = u0 dmu/du and b = h0 dmu/dh of any friction law mu(u, h) (eq. 4.10).
+
+    Parameters
+    ----------
+    mu : callable ``mu(u_m_s, h_m)``
+        Friction coefficient of the law, dimensional arguments. Unless both exact derivatives are
+        given, it must accept complex arguments: the derivatives are then taken by complex step
+        (exact to round-off, no subtractive cancellation).
+    h0_m, u0_m_s : float
+        Base state [m], [m/s].
+    dmu_du, dmu_dh : callable ``(u_m_s, h_m) -> float``, optional
+        Exact derivatives [s/m], [1/m], if known.
+    """
+    step = 1e-30
+    if dmu_du is not None:
+        du = float(dmu_du(u0_m_s, h0_m))
+    else:
+        du = float(np.imag(mu(u0_m_s + 1j * step * u0_m_s, h0_m))) / (step * u0_m_s)
+    if dmu_dh is not None:
+        dh = float(dmu_dh(u0_m_s, h0_m))
+    else:
+        dh = float(np.imag(mu(u0_m_s, h0_m + 1j * step * h0_m))) / (step * h0_m)
+    return Coefficients(a=u0_m_s * du, b=h0_m * dh)
+
+
+def pouliquen_coefficients(material: Material | str, theta_deg: float, froude: float, *,
+                           convention: VelocityConvention = "paper") -> Coefficients:
+    """Closed-form a and b of the Pouliquen velocity law (Forterre & Pouliquen 2003, eq. 4.19).
+
+    a = -h_stop / (cos^{3/2}(theta) h_stop'(theta)) F / (F sqrt(cos theta) + gamma) and
+    b/a = -(3/2 + gamma / (F sqrt(cos theta))) in the paper's convention; the Gray & Edwards
+    convention replaces F sqrt(cos theta) by F.
+    """
+    mat = get_material(material)
+    F = _check_froude(froude)
+    th = math.radians(float(mat.check_angle(theta_deg)))
+    cos_t = math.cos(th)
+    fr = F * math.sqrt(cos_t) if convention == "paper" else F
+    hs = float(mat.hstop_m(theta_deg))
+    dhs = float(mat.dhstop_dtheta_m(theta_deg))
+    # a = (1/cos^2 theta) dtheta/du~ (eq. 4.16); along the velocity law at fixed h.
+    a = -hs / (cos_t**2 * dhs) * fr / (fr + mat.gamma)
+    b = -a * (1.5 + mat.gamma / fr)
+    return Coefficients(a=a, b=b)
 
 
 # =============================================================================== polynomials
