@@ -16,7 +16,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from granchute.cli import analyze, campaign, plan, report, simulate, theory
+from granchute.cli import analyze, calibrate, campaign, plan, report, simulate, theory
 from granchute.cli._common import (
     EXIT_BROKEN_PIPE,
     EXIT_INTERRUPTED,
@@ -35,7 +35,7 @@ from granchute.cli._common import (
 __all__ = ["COMMANDS", "Command", "UsageError", "build_parser", "float_list", "main", "print_json"]
 
 COMMANDS: list[Command] = [theory.COMMAND, simulate.COMMAND, campaign.COMMAND, analyze.COMMAND, plan.COMMAND,
-                           report.COMMAND]
+                           report.COMMAND, calibrate.COMMAND]
 """The subcommands, in the order ``granchute --help`` lists them."""
 
 

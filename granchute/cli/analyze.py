@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from granchute.cli._common import Command, float_list, print_json
@@ -62,16 +63,17 @@ def run(args: argparse.Namespace) -> int:
         dark = args.dark_counts[0] if len(args.dark_counts) == 1 else args.dark_counts
     overrides = {"la_m": None if args.la_mm is None else args.la_mm * 1e-3, "forcing_hz": args.forcing_hz,
                  "probe_x_m": args.probe_x_m, "dark_counts": dark, "fs_hz": args.fs_hz}
+    probes_of = _apply_calibration(args, overrides)
     tables = [analyze_file(path, harmonics=args.harmonics, method=args.method,
                            speed_guess_m_s=args.speed_guess_m_s, block=args.block, **overrides)
               for path in args.recordings]
     rows = [r for t in tables for r in t.to_dict()]
     warns = [w for t in tables for w in t.warnings]
     recs = [_recording_info(t) for t in tables]
+    probes = [p for t in tables for p in probes_of(t)]
     if args.output:
         _write_csv(args.output, rows)
     if args.json:
-        probes = [p for t in tables for p in t.probes()]
         print_json({"recordings": recs, "dispersion": rows, "probes": probes, "warnings": warns})
         return 0
     for t, info in zip(tables, recs, strict=True):
@@ -79,6 +81,36 @@ def run(args: argparse.Namespace) -> int:
     for w in warns:
         print(f"warning: {w}", file=sys.stderr)
     return 0
+
+
+def _apply_calibration(args: argparse.Namespace,
+                       overrides: dict[str, Any]) -> Callable[[DispersionTable], list[dict[str, Any]]]:
+    """Apply ``--calibration``: L_a from it (unless ``--la-mm``), and the probes' entries with their mean thickness.
+
+    Returns the function giving a table's ``probes`` entries: with a calibration, each gains
+    ``mean_thickness_m`` and ``mean_thickness_err_m``, from the recording's mean light and that
+    probe's (I0, L_a) (docs/signal.md, "Calibrating L_a").
+    """
+    path = getattr(args, "calibration", None)
+    if path is None:
+        return lambda t: t.probes()
+    from granchute.calibration import CalibrationError, load_calibration, mean_light_of_file
+
+    cal = load_calibration(path)
+    if args.la_mm is None:
+        overrides["la_m"] = cal.la_m
+
+    def probes_of(t: DispersionTable) -> list[dict[str, Any]]:
+        entries = t.probes()
+        if len(entries) != cal.n_probes:
+            raise CalibrationError(f"{path} calibrates {cal.n_probes} probes but {t.recording} has {len(entries)}; "
+                                   f"use the calibration of this bench, or select its probes with --channels")
+        mean, err, _ = mean_light_of_file(str(t.recording), **{k: v for k, v in overrides.items() if k != "la_m"})
+        for p, entry in enumerate(entries):
+            entry["mean_thickness_m"], entry["mean_thickness_err_m"] = cal.mean_thickness_m(p, mean[p], err[p])
+        return entries
+
+    return probes_of
 
 
 def _recording_info(t: DispersionTable) -> dict[str, Any]:

@@ -1,24 +1,6 @@
-"""Beer–Lambert's law, its inverse, and the calibration fit of figure 4: what a lab needs to turn light into h.
+"""Beer–Lambert's law I = I0 exp(-h/L_a), its inverse, and the calibration fit of figure 4.
 
-The chute is lit from above by a parallel beam; photodetectors below the (transparent) plate see
-the light transmitted through the layer (Forterre & Pouliquen 2003, §3.2 and figure 4):
-
-    I = I0 exp(-h / L_a)                                                    (§3.2, figure 4)
-
-with L_a = 7.40 d for glass beads and 1.82 d for sand (:attr:`granchute.materials.Material.la_m`).
-
-This module holds
-
-- the law, :func:`transmitted_intensity`, and its inverse :func:`thickness_from_intensity`;
-- the calibration of figure 4, :func:`fit_calibration`: (I0, L_a) from (h, I) pairs of static and
-  flowing layers, with their covariance (:class:`Calibration`).
-
-The forward law lives here beside its inverse, not in the detector model: the calibration fits it
-(:meth:`Calibration.predict`), and a lab checking its calibration needs it without the simulator.
-The virtual detector (:mod:`granchute.optics`) re-exports these names.
-
-It is on the analysis side: it imports only :mod:`granchute.errors` and the private numerical
-helpers, never the simulator (chute, scene, optics).
+Forterre & Pouliquen (2003), §3.2 and figure 4. Re-exported by :mod:`granchute.calibration`.
 """
 
 from __future__ import annotations
@@ -32,11 +14,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from granchute._numerics import weighted_least_squares
-from granchute.errors import OptionError, PhysicsDomainError
+from granchute.errors import GranchuteError, OptionError, PhysicsDomainError
 
 __all__ = [
     "CALIBRATION_METHODS",
     "Calibration",
+    "CalibrationError",
     "CalibrationMethod",
     "fit_calibration",
     "thickness_from_intensity",
@@ -49,6 +32,10 @@ CalibrationMethod = Literal["nonlinear", "log-linear"]
 """Fit of I = I0 exp(-h/L_a): weighted nonlinear least squares, or weighted least squares on ln I."""
 CALIBRATION_METHODS: tuple[CalibrationMethod, ...] = ("nonlinear", "log-linear")
 _SCATTER_MODELS = ("relative", "none")
+
+
+class CalibrationError(GranchuteError, ValueError):
+    """A calibration cannot be made or used: a bad table, too few layers, a file of another bench."""
 
 
 # =============================================================================== Beer–Lambert
