@@ -50,6 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed-guess-m-s", type=float, help="phase-velocity guess for the cycle count [m/s]")
     p.add_argument("--method", choices=("lsq", "fft"), default="lsq", help="harmonic extraction (default lsq)")
     p.add_argument("--block", type=_block, default="auto", help="counts averaged before the log (default auto)")
+    p.add_argument("--calibration", metavar="CALIBRATION.toml", help="L_a and I0 per probe from granchute calibrate")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.add_argument("-o", "--output", metavar="TABLE.csv", help="write the dispersion table as CSV (atomically)")
 
