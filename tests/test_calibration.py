@@ -104,3 +104,167 @@ def test_calibration_module_never_loads_the_simulator():
             "bad = [m for m in sys.modules if m.split('.')[:2] in "
             "[['granchute', s] for s in ('chute', 'scene', 'optics')]]; sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
+
+
+# ------------------------------------------------------------------ a bench's calibration (CALIBRATION.toml)
+from granchute.calibration import (  # noqa: E402
+    CalibrationError,
+    CalibrationSet,
+    ProbeCalibration,
+    calibrate_from_recordings,
+    calibrate_from_table,
+    load_calibration,
+    mean_light,
+)
+from granchute.recording import Recording, write_recording  # noqa: E402
+
+LA_TRUE = 3.7e-3
+H_TABLE = np.linspace(2e-3, 8e-3, 6)  # six layers of 2-8 mm
+V0 = (2.1, 1.8)  # the probes' light with no layer [V]
+
+
+def write_table(path, rng, *, rel=0.007, h_m=H_TABLE, i0=V0, la_m=LA_TRUE, errors=None, dark=0.0):
+    """A table of mean intensities with relative scatter ``rel`` (lamp drift, thickness errors) per layer and probe."""
+    intensity = np.array(i0)[None, :] * np.exp(-h_m[:, None] / la_m) * (1 + rel * rng.standard_normal((h_m.size,
+                                                                                                       len(i0))))
+    names = [f"p{k}" for k in range(len(i0))]
+    cols = names + ([f"{n}_err" for n in names] if errors is not None else [])
+    lines = ["# unit = V", "h_mm," + ",".join(cols)]
+    for k, h in enumerate(h_m):
+        vals = list(intensity[k] + dark) + ([errors * v for v in intensity[k]] if errors is not None else [])
+        lines.append(f"{h * 1e3:.6f}," + ",".join(f"{v:.9g}" for v in vals))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_table_calibration_recovers_la_and_its_error_covers_the_truth(tmp_path):
+    """500 seeded calibrations of two probes, six layers, 0.7% relative scatter: L_a within 1%, 1σ coverage >= 60%."""
+    rng = np.random.default_rng(2026)
+    la, err = [], []
+    for _ in range(500):
+        cal = calibrate_from_table(write_table(tmp_path / "t.csv", rng))
+        la.append(cal.la_m)
+        err.append(cal.la_err_m)
+    dev = np.array(la) / LA_TRUE - 1
+    pull = np.abs(np.array(la) - LA_TRUE) / np.array(err)
+    assert abs(dev[0]) < 0.01 and np.mean(np.abs(dev) < 0.01) > 0.95
+    assert abs(dev.mean()) < 1e-3  # no bias
+    assert np.mean(pull < 1) >= 0.60 and np.mean(pull < 2) >= 0.90
+    assert cal.unit == "V" and cal.n_probes == 2
+
+
+def test_table_with_errors_and_dark(tmp_path):
+    rng = np.random.default_rng(3)
+    cal = calibrate_from_table(write_table(tmp_path / "t.csv", rng, errors=0.002, dark=0.08), dark=0.08)
+    assert abs(cal.la_m / LA_TRUE - 1) < 0.01
+    for p, v0 in zip(cal.probes, V0, strict=True):
+        assert abs(p.i0 - v0) < 3 * p.i0_err and p.dof == 4
+    with pytest.raises(CalibrationError, match="not positive after the dark subtraction"):
+        calibrate_from_table(tmp_path / "t.csv", dark=5.0)
+    with pytest.raises(CalibrationError, match="3 dark values for 2 probes"):
+        calibrate_from_table(tmp_path / "t.csv", dark=[0.1, 0.1, 0.1])  # 3 for 2 probes
+
+
+def test_common_la_is_the_weighted_mean_and_birge_inflated_when_probes_disagree():
+    def probe(la, err):
+        return ProbeCalibration(1.0, 0.01, la, err, 4.0, 4, ((1e-4, 0.0), (0.0, err**2)))
+
+    agree = CalibrationSet.from_probes([probe(3.70e-3, 1e-5), probe(3.72e-3, 2e-5)])
+    w = np.array([1e10, 0.25e10])
+    assert agree.la_m == pytest.approx((w @ [3.70e-3, 3.72e-3]) / w.sum(), rel=1e-12)
+    assert agree.la_err_m == pytest.approx(1 / math.sqrt(w.sum()), rel=1e-12)
+    disagree = CalibrationSet.from_probes([probe(3.70e-3, 1e-5), probe(3.80e-3, 1e-5)])  # 7 sigma apart
+    assert disagree.la_err_m == pytest.approx(1e-5 / math.sqrt(2) * math.sqrt(50), rel=1e-9)
+
+
+def test_mean_thickness_and_its_propagated_error():
+    p = ProbeCalibration(2.0, 0.004, LA_TRUE, 1e-5, 4.0, 4, ((1.6e-5, -1e-8), (-1e-8, 1e-10)))
+    cal = CalibrationSet((p,), LA_TRUE, 1e-5, "V")
+    i = 2.0 * math.exp(-3e-3 / LA_TRUE)
+    h, err = cal.mean_thickness_m(0, i, 1e-3)
+    assert h == pytest.approx(3e-3, rel=1e-12)
+    jac = np.array([LA_TRUE / 2.0, h / LA_TRUE])
+    expected = math.sqrt(jac @ np.array(p.cov) @ jac + (LA_TRUE * 1e-3 / i) ** 2)
+    assert err == pytest.approx(expected, rel=1e-12)
+    with pytest.raises(CalibrationError, match="not positive"):
+        cal.mean_thickness_m(0, -0.1, 1e-3)
+    with pytest.raises(CalibrationError, match="holds 1 probes"):
+        cal.mean_thickness_m(1, i, 1e-3)
+
+
+def test_toml_round_trip_and_validation(tmp_path):
+    cal = calibrate_from_table(write_table(tmp_path / "t.csv", np.random.default_rng(1)))
+    path = cal.write_toml(tmp_path / "cal.toml")
+    assert load_calibration(path) == cal
+    import tomllib
+
+    doc = tomllib.loads(path.read_text())
+    assert set(doc) == {"granchute_version", "unit", "la_m", "la_err_m", "probe"}
+    assert set(doc["probe"][0]) == {"i0", "i0_err", "la_m", "la_err_m", "chi2", "dof", "cov"}
+    (tmp_path / "bad.toml").write_text(path.read_text().replace("la_err_m = ", "la_err_m = -", 1))
+    with pytest.raises(CalibrationError, match="la_err_m=-"):
+        load_calibration(tmp_path / "bad.toml")
+    (tmp_path / "other.toml").write_text("[scene]\ntheta_deg = 29\n")
+    with pytest.raises(CalibrationError, match="not a granchute calibration"):
+        load_calibration(tmp_path / "other.toml")
+    with pytest.raises(CalibrationError, match="does not exist"):
+        load_calibration(tmp_path / "missing.toml")
+
+
+def test_table_errors(tmp_path):
+    (tmp_path / "a.csv").write_text("thickness,p0\n1,2\n")
+    with pytest.raises(CalibrationError, match="no column 'h_mm'"):
+        calibrate_from_table(tmp_path / "a.csv")
+    (tmp_path / "b.csv").write_text("h_mm,p0\n2,1.0\n4,0.5\n")
+    with pytest.raises(CalibrationError, match="2 layers: need at least 3"):
+        calibrate_from_table(tmp_path / "b.csv")
+    (tmp_path / "c.csv").write_text("h_mm,p0\n2,1.0\n4,x\n6,0.2\n")
+    with pytest.raises(CalibrationError, match="not a number"):
+        calibrate_from_table(tmp_path / "c.csv")
+
+
+# ------------------------------------------------------------------ recordings: one per layer
+FS = 2000.0
+
+
+def static_layer(path, h_m, rng, *, dark=0.05, drift=0.004, noise=0.01, seconds=2.0, i0=V0, dtype=np.float32):
+    """A float-volt recording of a uniform layer: dark + V0 exp(-h/L_a) (1 + lamp drift) + detector noise."""
+    n = round(seconds * FS)
+    lamp = 1 + drift * rng.standard_normal() + 0.002 * np.sin(2 * np.pi * 0.7 * np.arange(n) / FS)
+    light = np.array(i0)[:, None] * math.exp(-h_m / LA_TRUE) * lamp + dark
+    v = (light + noise * rng.standard_normal((len(i0), n))).astype(dtype)
+    rec = Recording(intensity=v, fs_hz=FS, probe_x_m=np.arange(len(i0)) * 0.1 + 0.06)
+    return write_recording(rec, path)
+
+
+def test_mean_light_subtracts_the_dark_and_its_error_sees_the_block_scatter():
+    rng = np.random.default_rng(0)
+    n = 40_000
+    v = 1.0 + 0.05 + 0.01 * rng.standard_normal((2, n))
+    v[1] += 0.02 * np.sin(2 * np.pi * 0.25 * np.arange(n) / FS)  # a slow drift on probe 1
+    rec = Recording(intensity=v, fs_hz=FS, probe_x_m=[0.0, 0.1], dark_counts=0.05)
+    mean, err = mean_light(rec)
+    np.testing.assert_allclose(mean, v.mean(axis=1) - 0.05, rtol=1e-12)
+    assert err[0] == pytest.approx(0.01 / math.sqrt(n), rel=0.3)  # white noise: the usual standard error
+    assert err[1] > 5 * err[0]  # slow drift counts in the error
+    assert mean_light(rec, dark=[0.0, 0.05])[0][0] == pytest.approx(mean[0] + 0.05, rel=1e-12)
+
+
+def test_calibration_from_recordings(tmp_path):
+    rng = np.random.default_rng(11)
+    h = [2e-3, 3.5e-3, 5e-3, 6.5e-3, 8e-3]
+    paths = [static_layer(tmp_path / f"layer{k}.npz", hk, rng) for k, hk in enumerate(h)]
+    cal = calibrate_from_recordings(paths, h, dark=0.05)
+    assert abs(cal.la_m / LA_TRUE - 1) < 0.01 and abs(cal.la_m - LA_TRUE) < 3 * cal.la_err_m
+    assert cal.unit is None and [p.dof for p in cal.probes] == [3, 3]
+    for p, v0 in zip(cal.probes, V0, strict=True):
+        assert abs(p.i0 / v0 - 1) < 0.01
+    with pytest.warns(UserWarning, match="no dark level"):
+        calibrate_from_recordings(paths, h)
+    with pytest.raises(CalibrationError, match="5 recordings but 4 thicknesses"):
+        calibrate_from_recordings(paths, h[:4], dark=0.05)
+    with pytest.raises(CalibrationError, match="need at least 3"):
+        calibrate_from_recordings(paths[:2], h[:2], dark=0.05)
+    three = static_layer(tmp_path / "three.npz", 4e-3, rng, i0=(2.0, 1.9, 1.7))
+    with pytest.raises(CalibrationError, match="different probe counts"):
+        calibrate_from_recordings([*paths[:3], three], [*h[:3], 4e-3], dark=0.05)

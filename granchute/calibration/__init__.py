@@ -64,3 +64,9 @@ __all__ = [
     "thickness_from_intensity",
     "transmitted_intensity",
 ]
+
+for _name in __all__:  # documented, and shown in reprs, under the public module
+    _obj = globals()[_name]
+    if getattr(_obj, "__module__", "").startswith("granchute.calibration."):
+        _obj.__module__ = __name__
+del _name, _obj
