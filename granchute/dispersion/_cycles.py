@@ -7,6 +7,7 @@ stays unresolved (NaN), and the phase velocity is None with a warning, never a s
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
@@ -187,6 +188,8 @@ def resolve_cycles(
     warns: list[str] = []
     for k in range(K):
         for p in order[1:]:
+            if not (math.isfinite(phi[p, k]) and math.isfinite(phi[ref, k])):
+                continue  # a harmonic a masked fit could not determine
             ctx = CycleContext(
                 harmonic_index=k, probe=p, frequency_hz=float(harmonics.frequency_hz[k]), x_m=x, order=order,
                 wrapped_rad=wrap_phase(float(phi[p, k] - phi[ref, k])), phase_err_rad=perr[:, k],

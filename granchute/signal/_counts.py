@@ -8,6 +8,7 @@ chunks (docs/signal.md, "Counts to δh" and "Log bias").
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from collections.abc import Iterable, Iterator
@@ -19,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from granchute._runtime import single_thread_blas
 from granchute.errors import DataQualityWarning, RecordingError
+from granchute.signal._clipping import FlatTopTracker, dark_bias_message, probe_label
 
 if TYPE_CHECKING:  # pragma: no cover
     from granchute.recording import Recording
@@ -52,16 +54,20 @@ class DeltaH:
     la_m : float or None
         Attenuation length used [m]; None means ``dh`` is in units of L_a.
     mask : ndarray of bool, shape (n_probes, n), or None
-        True where a sample of ``dh`` is unusable (every count in its block non-positive or
-        saturated); None when nothing is masked.
+        True where a sample of ``dh`` is unusable (a count in its block non-positive or clipped);
+        None when nothing is masked.
     n_nonpositive : ndarray of int, shape (n_probes,)
         Counts at or below the dark level (after removing ``dark_counts``), per probe.
     n_saturated : ndarray of int, shape (n_probes,)
-        Counts at or beyond the ADC range (``adc_max_counts`` / ``adc_min_counts``), per probe.
+        Clipped counts, per probe: at or beyond the ADC range (``adc_max_counts`` /
+        ``adc_min_counts``; for integer counts without a range, the dtype's limits), or in the flat
+        tops found without a range (see :class:`granchute.signal._clipping.FlatTopTracker`).
     n_source_samples : int
         Number of counts per probe that were read.
     warnings : tuple of str
         Data-quality messages (also issued as :class:`DataQualityWarning`).
+    mean_level : ndarray, shape (n_probes,), or None
+        Mean of the usable dark-corrected counts per probe [file unit].
     """
 
     dh: NDArray[np.floating[Any]]
@@ -76,6 +82,7 @@ class DeltaH:
     n_saturated: NDArray[np.int64]
     n_source_samples: int
     warnings: tuple[str, ...] = ()
+    mean_level: NDArray[np.float64] | None = None
 
     @property
     def unit(self) -> str:
@@ -132,10 +139,13 @@ class _BlockTotals(NamedTuple):
     goods: list[NDArray[Any] | None]
     """Usable counts per block, per piece (None: all usable)."""
     any_masked: bool
+    """Whether any block lost samples (the flat tops not counted)."""
     n_read: int
     n_probes: int
     n_nonpositive: NDArray[np.int64]
     n_saturated: NDArray[np.int64]
+    flat_tops: FlatTopTracker | None = None
+    """Flat tops being tracked (channels without an ADC range)."""
 
 
 def counts_to_dh(
@@ -152,6 +162,7 @@ def counts_to_dh(
     t0_s: float = 0.0,
     chunk_samples: int = _CHUNK_SAMPLES,
     source: str = "recording",
+    probe_x_m: ArrayLike | None = None,
 ) -> DeltaH:
     """Convert transmitted light to surface deformation, δh = −L_a (ln I − ⟨ln I⟩).
 
@@ -171,7 +182,11 @@ def counts_to_dh(
     dark_counts : float or array_like of shape (n_probes,), optional
         Detector output with the light off [same unit as intensity]; subtracted first.
     adc_min_counts, adc_max_counts : float, optional
-        ADC range: samples at or beyond it are flagged saturated and masked.
+        ADC range [same unit as intensity]: samples at or beyond it are flagged saturated and
+        masked. Without either, integer counts at the dtype's limits are masked, and flat tops
+        (runs of a channel's maximum or minimum that pile up on that one value; docs/signal.md,
+        "Clipping", and :class:`granchute.signal._clipping.FlatTopTracker`) are masked too, with a
+        warning naming the channel and the fraction.
     block : int or "auto", keyword-only
         Counts averaged before the log. ``"auto"`` takes the longest block ≤ 100 that keeps a rate
         ≥ 2 kHz (50 at 100 kHz). Averaging lowers additive noise, hence the log bias, by ``block``;
@@ -189,6 +204,8 @@ def counts_to_dh(
         Samples per probe read at a time (a multiple of ``block`` is used).
     source : str, keyword-only
         Name used in messages.
+    probe_x_m : array_like, keyword-only
+        Probe positions [m], to name the channels in messages.
 
     Returns
     -------
@@ -204,17 +221,46 @@ def counts_to_dh(
     b = _check_rate_and_block(fs_hz, block, source)
     chunks, in_dtype = _open_chunks(intensity, b, chunk_samples)
     ftype = _log_float_type(precision, in_dtype)
+    detect_flat = adc_min_counts is None and adc_max_counts is None
+    if detect_flat and in_dtype.kind in "iu":
+        adc_min_counts, adc_max_counts = float(np.iinfo(in_dtype).min), float(np.iinfo(in_dtype).max)
     tot = _sum_blocks(chunks, b, ftype, dark_counts=dark_counts, adc_min_counts=adc_min_counts,
-                      adc_max_counts=adc_max_counts, nonpositive=nonpositive, source=source)
-    total, mask = _block_means(tot, b, ftype)
+                      adc_max_counts=adc_max_counts, nonpositive=nonpositive, source=source,
+                      detect_flat=detect_flat)
+    warns = _quality_messages(tot, source, probe_x_m)
+    flat_msgs, _ = _mask_flat_tops(tot, dark_counts, source, probe_x_m)
+    warns += flat_msgs
+    total, mask, level = _block_means(tot, b, ftype)
     dh = _normalised_log(total, mask, ftype, source)
     dh *= ftype(-(la_m if la_m is not None else 1.0))
-    warns = _quality_messages(tot, source)
     for w in warns:
         warnings.warn(w, DataQualityWarning, stacklevel=2)
     return DeltaH(dh=dh, fs_hz=fs_hz / b, t0_s=float(t0_s), delay_s=(b - 1) / (2.0 * fs_hz), block=b,
                   source_fs_hz=float(fs_hz), la_m=la_m, mask=mask, n_nonpositive=tot.n_nonpositive,
-                  n_saturated=tot.n_saturated, n_source_samples=tot.n_read, warnings=tuple(warns))
+                  n_saturated=tot.n_saturated, n_source_samples=tot.n_read, warnings=tuple(warns),
+                  mean_level=level)
+
+
+def _mask_flat_tops(tot: _BlockTotals, dark_counts: float | ArrayLike | None, source: str,
+                    probe_x_m: ArrayLike | None) -> tuple[list[str], list[tuple[int, bool, float]]]:
+    """Take the flat tops' samples out of the block sums (in place): one message per clipped side,
+    and the (probe, top, level) of each."""
+    if tot.flat_tops is None:
+        return [], []
+    dark = None if dark_counts is None else np.broadcast_to(
+        np.asarray(dark_counts, dtype=np.float64).ravel(), (tot.n_probes,))
+    corr, found = tot.flat_tops.finish(tot.n_read, dark)
+    b = tot.flat_tops.block
+    for i, c in enumerate(corr):
+        if c is None:
+            continue
+        s = tot.sums[i]
+        g = tot.goods[i]
+        tot.sums[i] = (s - c[0]).astype(s.dtype)
+        tot.goods[i] = ((np.full(s.shape, b, dtype=s.dtype) if g is None else g) - c[1]).astype(s.dtype)
+    for ft in found:
+        tot.n_saturated[ft.probe] += ft.n_masked
+    return [ft.message(source, probe_x_m) for ft in found], [(ft.probe, ft.top, ft.level) for ft in found]
 
 
 def _check_rate_and_block(fs_hz: float, block: int | Literal["auto"], source: str) -> int:
@@ -251,7 +297,8 @@ def _log_float_type(precision: str, in_dtype: np.dtype[Any]) -> type[np.floating
 
 def _sum_blocks(chunks: Iterable[NDArray[Any]], b: int, ftype: type[np.floating[Any]], *,
                 dark_counts: float | ArrayLike | None, adc_min_counts: float | None,
-                adc_max_counts: float | None, nonpositive: str, source: str) -> _BlockTotals:
+                adc_max_counts: float | None, nonpositive: str, source: str,
+                detect_flat: bool = False) -> _BlockTotals:
     """Block sums of every chunk, in cache-sized pieces, on one BLAS thread (entered once)."""
     sums: list[NDArray[Any]] = []
     goods: list[NDArray[Any] | None] = []
@@ -264,6 +311,7 @@ def _sum_blocks(chunks: Iterable[NDArray[Any]], b: int, ftype: type[np.floating[
     ones = np.ones(b, dtype=ftype)
     sub = b * max(1, (_SUB_SAMPLES // b) // 64 * 64)  # whole groups of 64 blocks (same BLAS row tiling)
     scratch: NDArray[Any] | None = None
+    flat: FlatTopTracker | None = None
     with single_thread_blas():
         for piece in chunks:
             raw = np.atleast_2d(np.asarray(piece))
@@ -275,6 +323,7 @@ def _sum_blocks(chunks: Iterable[NDArray[Any]], b: int, ftype: type[np.floating[
                     dk = np.asarray(dark_counts, dtype=np.float64).reshape(-1, 1)
                     dark = np.broadcast_to(dk, (n_probes, 1)).astype(ftype)
                 scratch = np.empty(n_probes * sub, dtype=ftype)
+                flat = FlatTopTracker(n_probes, b) if detect_flat else None
             elif raw.shape[0] != n_probes:
                 raise RecordingError(f"{source}: a chunk has {raw.shape[0]} probes, expected {n_probes}")
             n_read += raw.shape[1]
@@ -295,26 +344,36 @@ def _sum_blocks(chunks: Iterable[NDArray[Any]], b: int, ftype: type[np.floating[
                 x = scratch[: r.size].reshape(r.shape)
                 s, g, masked = _block_sums(r, x, dark=dark, ones=ones, sat=sat, nonpos=nonpos,
                                            adc_min_counts=adc_min_counts, adc_max_counts=adc_max_counts,
-                                           nonpositive=nonpositive, dark_counts=dark_counts, source=source)
+                                           nonpositive=nonpositive, dark_counts=dark_counts, source=source,
+                                           flat=flat)
                 any_masked |= masked
                 sums.append(s)
                 goods.append(g)
     if n_probes < 0 or not sums:
         raise RecordingError(f"{source}: no samples to analyse (fewer than block={b} per probe)")
-    return _BlockTotals(sums, goods, any_masked, n_read, n_probes, nonpos, sat)
+    return _BlockTotals(sums, goods, any_masked or flat is not None, n_read, n_probes, nonpos, sat, flat)
 
 
-def _block_means(tot: _BlockTotals, b: int,
-                 ftype: type[np.floating[Any]]) -> tuple[NDArray[Any], NDArray[np.bool_] | None]:
-    """Block means of the usable counts (1 where none is usable) and the mask of such blocks."""
+def _block_means(tot: _BlockTotals, b: int, ftype: type[np.floating[Any]]
+                 ) -> tuple[NDArray[Any], NDArray[np.bool_] | None, NDArray[np.float64]]:
+    """Block means of the usable counts (1 where none is usable), the mask of such blocks, and the
+    mean usable count per probe."""
     total = np.concatenate(tot.sums, axis=1)
     if not tot.any_masked:
+        level = np.sum(total, axis=1, dtype=np.float64) / (b * total.shape[1])
         total /= ftype(b)
-        return total, None
+        return total, None, level
     ngood = np.concatenate([np.full(s.shape, b, dtype=ftype) if g is None else g
                             for s, g in zip(tot.sums, tot.goods, strict=True)], axis=1)
-    mask = ngood <= 0
-    return np.where(mask, 1.0, total / np.maximum(ngood, 1)).astype(ftype), mask
+    # A block that lost any count is masked whole: the mean of the rest would sit at another time
+    # than the block's (a bias at every clipping edge) and carry a larger variance.
+    mask = ngood < b - 0.5
+    level = np.sum(np.where(mask, 0, total), axis=1, dtype=np.float64) / np.maximum(
+        np.sum(ngood, axis=1, dtype=np.float64), 1)
+    means = np.where(mask, 1.0, total / np.maximum(ngood, 1)).astype(ftype)
+    if not mask.any():
+        return means, None, level
+    return means, mask, level
 
 
 def _normalised_log(total: NDArray[Any], mask: NDArray[np.bool_] | None, ftype: type[np.floating[Any]],
@@ -347,16 +406,18 @@ def _normalised_log(total: NDArray[Any], mask: NDArray[np.bool_] | None, ftype: 
     return dh
 
 
-def _quality_messages(tot: _BlockTotals, source: str) -> list[str]:
-    """One message per probe with masked dark or saturated samples."""
+def _quality_messages(tot: _BlockTotals, source: str, probe_x_m: ArrayLike | None = None) -> list[str]:
+    """One message per probe with masked dark or saturated samples (before the flat tops are added)."""
     warns: list[str] = []
     for p in range(tot.n_probes):
+        where = probe_label(p, probe_x_m)
         if tot.n_nonpositive[p]:
-            warns.append(f"{source}: probe {p}: {int(tot.n_nonpositive[p])} of {tot.n_read} samples at or "
+            warns.append(f"{source}: {where}: {int(tot.n_nonpositive[p])} of {tot.n_read} samples at or "
                          f"below the dark level were masked")
         if tot.n_saturated[p]:
-            warns.append(f"{source}: probe {p}: {int(tot.n_saturated[p])} of {tot.n_read} samples saturated "
-                         f"the ADC and were masked")
+            frac = 100 * tot.n_saturated[p] / tot.n_read
+            warns.append(f"{source}: {where}: {int(tot.n_saturated[p])} of {tot.n_read} samples ({frac:.3g}%) "
+                         f"saturated the ADC and were masked")
     return warns
 
 
@@ -373,6 +434,7 @@ def _block_sums(
     nonpositive: str,
     dark_counts: Any,
     source: str,
+    flat: FlatTopTracker | None = None,
 ) -> tuple[NDArray[Any], NDArray[Any] | None, bool]:
     """Sums of ``ones.size`` consecutive counts minus the dark level, bad samples left out.
 
@@ -396,6 +458,8 @@ def _block_sums(
         The user's dark level, for messages.
     source : str
         Name used in messages.
+    flat : FlatTopTracker, optional
+        Given the piece and the samples already masked.
 
     Returns
     -------
@@ -439,6 +503,8 @@ def _block_sums(
             )
         nonpos += cnt
         bad = npmask if bad is None else (bad | npmask)
+    if flat is not None:
+        flat.update(raw, bad)
     g = None
     masked = False
     if bad is not None and bad.any():
@@ -464,10 +530,20 @@ def recording_to_dh(rec: Recording, *, chunks: Iterable[NDArray[Any]] | None = N
     ``rec.intensity`` (an array or a read-only memmap) is sliced chunk by chunk; or give
     ``chunks``, an iterable of (n_probes, m) blocks (e.g. from ``granchute.recording.iter_chunks``),
     and ``rec`` only supplies the metadata: an out-of-core recording is then read in bounded memory.
+
+    When ``rec.dark_counts`` is None, one :class:`DataQualityWarning` states the σ bias that an
+    unknown dark offset could cause at the measured light levels
+    (:func:`granchute.signal._clipping.dark_bias_message`; docs/signal.md, "Dark level").
     """
     src: Any = rec.intensity if chunks is None else chunks
-    return counts_to_dh(src, rec.fs_hz, la_m=rec.la_m, dark_counts=rec.dark_counts,
-                        adc_min_counts=rec.adc_min_counts, adc_max_counts=rec.adc_max_counts, block=block,
-                        precision=precision, nonpositive=nonpositive, t0_s=rec.t0_s,
-                        chunk_samples=chunk_samples, source=rec.source or "recording")
+    dh = counts_to_dh(src, rec.fs_hz, la_m=rec.la_m, dark_counts=rec.dark_counts,
+                      adc_min_counts=rec.adc_min_counts, adc_max_counts=rec.adc_max_counts, block=block,
+                      precision=precision, nonpositive=nonpositive, t0_s=rec.t0_s,
+                      chunk_samples=chunk_samples, source=rec.source or "recording", probe_x_m=rec.probe_x_m)
+    if rec.dark_counts is None and dh.mean_level is not None and dh.n_probes >= 2:
+        unit = "counts" if np.dtype(rec.intensity.dtype).kind in "iu" else "(the file's unit)"
+        msg = dark_bias_message(rec.source or "recording", dh.mean_level, rec.probe_x_m, unit=unit)
+        warnings.warn(msg, DataQualityWarning, stacklevel=2)
+        dh = dataclasses.replace(dh, warnings=(*dh.warnings, msg))
+    return dh
 

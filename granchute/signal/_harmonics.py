@@ -8,6 +8,7 @@ extraction" and "Errors of the harmonics".
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
@@ -290,7 +291,8 @@ def _inflate_to_scatter(per: NDArray[np.complex128], per_var: NDArray[np.float64
     (probe, harmonic).
     """
     nb_good = np.sum(np.isfinite(per.real), axis=1)  # (P, K)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # every block masked: no scatter to measure
         dev = per - np.nanmean(per, axis=1, keepdims=True)
         scat = np.nansum(dev.real**2 + dev.imag**2, axis=1) / (2 * np.maximum(nb_good - 1, 1))
         ratio = scat / per_var
@@ -398,21 +400,63 @@ def _lsq(y: NDArray[Any], fs: float, f0: float, *, K: int, D: int, cpb: int,
         h = h + Qr @ R[nb]
     yy = np.einsum("ij,ij->i", y, y, dtype=np.float64) if y.dtype == np.float64 else np.sum(
         y.astype(np.float64) ** 2, axis=1)
-    Ginv, n_good = _normal_inverses(G, ds, mask, P_rows, n, K=K, D=D)
+    inv = _normal_inverses(G, ds, mask, P_rows, n, K=K, D=D, h=h, yy=yy)
+    Ginv, n_good = inv.Ginv, inv.n_good
     beta = np.einsum("rij,rj->ri", Ginv, h)
-    white = (yy - np.einsum("rp,rp->r", beta, h)) / np.maximum(n_good - P, 1)
+    white = (yy - np.einsum("rp,rp->r", beta, h)) / np.maximum(n_good - P + 2 * inv.dropped.sum(axis=1), 1)
     blk_bad: NDArray[np.bool_] = np.zeros((P_rows, nb), dtype=bool)
     if mask is not None:
         blk_bad = np.asarray(mask[:, : nb * L].reshape(P_rows, nb, L).any(axis=2), dtype=bool)
     noise_var = _sideband_noise(Q, R[:nb], beta, white=white, blk_bad=blk_bad, ds=ds, K=K)
+    for p in np.flatnonzero(blk_bad.any(axis=1)):
+        assert mask is not None
+        noise_var[p] = _masked_sideband_noise(y[p], mask[p], R[:nb], beta[p], ds=ds, K=K, white=float(white[p]))
     c, cov = _harmonic_covariance(beta, Ginv, noise_var, ds.npoly, K)
+    c[inv.dropped] = np.nan
+    cov[inv.dropped] = np.nan
     per, per_var = _per_block_fits(Q, M, noise_var, blk_bad=blk_bad, ds=ds, K=K)
-    return HarmonicFit(c, cov, per, noise_var, per_var, L / fs, [])
+    per[np.broadcast_to(inv.dropped[:, None, :], per.shape)] = np.nan
+    return HarmonicFit(c, cov, per, noise_var, per_var, L / fs, _dropped_messages(inv, mask))
+
+
+MAX_VARIANCE_INFLATION = 10.0
+"""Variance inflation of a harmonic by the gaps of a masked record above which it may be dropped.
+
+The inflation is the harmonic's variance in the masked design over its variance in the full
+design, divided by n/n_good (the share due to fewer samples alone): 1 for scattered gaps, large
+when the gaps sit at the same phase of every cycle (clipped crests) and the harmonics can no
+longer be told apart."""
+DEGENERATE_INFLATION = 1e4
+"""Inflation beyond which a masked design is degenerate and its highest harmonic is dropped whatever its
+amplitude: the errors would be 100 times those of the unclipped record, and the rounding of the
+(float32) projections, amplified as much, would dominate them."""
+
+
+class _Inverses(NamedTuple):
+    """Inverse normal matrices of the masked designs (:func:`_normal_inverses`)."""
+
+    Ginv: NDArray[np.float64]
+    """(n_probes, P, P); rows and columns of dropped harmonics are zero."""
+    n_good: NDArray[np.int64]
+    """Usable samples per probe."""
+    dropped: NDArray[np.bool_]
+    """(n_probes, K): harmonics the masked design cannot determine."""
+    inflation: NDArray[np.float64]
+    """(n_probes, K): variance inflation by the gaps (see :data:`MAX_VARIANCE_INFLATION`)."""
 
 
 def _normal_inverses(G: NDArray[np.float64], ds: _LsqDesign, mask: NDArray[np.bool_] | None, P_rows: int,
-                     n: int, *, K: int, D: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Inverse normal matrix per probe (masked samples' rows taken out) and usable samples per probe."""
+                     n: int, *, K: int, D: int, h: NDArray[np.float64], yy: NDArray[np.float64]) -> _Inverses:
+    """Inverse normal matrix per probe (masked samples' rows taken out) and usable samples per probe.
+
+    On a masked probe, the highest harmonic is dropped from the fit, and the fit repeated, while
+    the gaps inflate the variance of some harmonic beyond :data:`MAX_VARIANCE_INFLATION` and the
+    highest one's amplitude is below 3 of its (white-noise) errors: it cannot be determined, it
+    spoils the others' conditioning, and omitting it barely moves them. A significant harmonic
+    stays in the fit (leaving it out would bias the others through the gaps), with its honest,
+    inflated error. A numerically degenerate design
+    (:data:`DEGENERATE_INFLATION`) loses its highest harmonics whatever their amplitude.
+    """
 
     def inverse(Gp: NDArray[np.float64], p: int) -> NDArray[np.float64]:
         try:
@@ -421,16 +465,69 @@ def _normal_inverses(G: NDArray[np.float64], ds: _LsqDesign, mask: NDArray[np.bo
             raise RecordingError(f"probe {p}: the least-squares fit is singular (too few usable samples "
                                  f"for {K} harmonics and drift degree {D})") from exc
 
-    Ginv = np.broadcast_to(inverse(G, 0), (P_rows, ds.P, ds.P)).copy()
+    G0inv = inverse(G, 0)
+    Ginv = np.broadcast_to(G0inv, (P_rows, ds.P, ds.P)).copy()
     n_good = np.full(P_rows, n)
+    dropped = np.zeros((P_rows, K), dtype=bool)
+    inflation = np.ones((P_rows, K))
+    ia, ib = ds.npoly + np.arange(K), ds.npoly + K + np.arange(K)
+    ref = G0inv[ia, ia] + G0inv[ib, ib]
     for p in range(P_rows if mask is not None else 0):
         assert mask is not None
-        if mask[p].any():
-            idx = np.flatnonzero(mask[p])
-            X = _global_basis(idx, ds.delta, D, ds.w)
-            Ginv[p] = inverse(G - X.T @ X, p)
-            n_good[p] = n - idx.size
-    return Ginv, n_good
+        if not mask[p].any():
+            continue
+        idx = np.flatnonzero(mask[p])
+        X = _global_basis(idx, ds.delta, D, ds.w)
+        Gp = G - X.T @ X
+        n_good[p] = n - idx.size
+        keep = np.ones(ds.P, dtype=bool)
+        kk = K  # harmonics kept
+        while True:
+            Gi = np.zeros((ds.P, ds.P))
+            try:
+                Gi[np.ix_(keep, keep)] = np.linalg.inv(Gp[np.ix_(keep, keep)])
+                vif = (Gi[ia, ia] + Gi[ib, ib]) / ref * (n_good[p] / n)
+            except np.linalg.LinAlgError:
+                vif = np.full(K, np.inf)
+            inflation[p, :kk] = vif[:kk]
+            if kk == 0:
+                inverse(Gp[np.ix_(keep, keep)], p)
+                Ginv[p] = Gi
+                break
+            top = kk - 1
+            degenerate = not (np.all(np.isfinite(vif[:kk])) and np.all(vif[:kk] > 0)
+                              and np.max(vif[:kk]) <= DEGENERATE_INFLATION)
+            if not degenerate and np.max(vif[:kk]) <= MAX_VARIANCE_INFLATION:
+                Ginv[p] = Gi
+                break
+            if not degenerate:
+                beta = Gi @ h[p]
+                white = max(float(yy[p] - beta @ h[p]), 0.0) / max(int(n_good[p]) - int(keep.sum()), 1)
+                amp = math.hypot(beta[ia[top]], beta[ib[top]])
+                err = math.sqrt(white * 0.5 * (Gi[ia[top], ia[top]] + Gi[ib[top], ib[top]]))
+                if amp >= 3 * err:
+                    Ginv[p] = Gi
+                    break
+            keep[ia[top]] = keep[ib[top]] = False
+            dropped[p, top] = True
+            kk -= 1
+    return _Inverses(Ginv, n_good, dropped, inflation)
+
+
+def _dropped_messages(inv: _Inverses, mask: NDArray[np.bool_] | None) -> list[str]:
+    """One message per probe whose masked fit dropped harmonics: which, why, and the way out."""
+    out: list[str] = []
+    for p in np.flatnonzero(inv.dropped.any(axis=1)):
+        ks = np.flatnonzero(inv.dropped[p]) + 1
+        kept = int(ks[0] - 1)
+        frac = 0.0 if mask is None else 100 * float(mask[p].mean())
+        worst = float(np.nanmax(np.where(inv.dropped[p], inv.inflation[p], np.nan)))
+        names = ", ".join(str(int(k)) for k in ks)
+        fix = f"lower --harmonics to {kept}" if kept else "drop this probe"
+        out.append(f"probe {p}: harmonics {names} cannot be determined from the {100 - frac:.3g}% of samples "
+                   f"left after masking (the gaps inflate their variance up to {worst:.3g}-fold and they lie "
+                   f"below 3σ); reported as null; {fix}, or record without clipping (lower the detector gain)")
+    return out
 
 
 def _sideband_noise(Q: NDArray[np.float64], Rb: NDArray[np.float64], beta: NDArray[np.float64], *,
@@ -460,6 +557,34 @@ def _sideband_noise(Q: NDArray[np.float64], Rb: NDArray[np.float64], beta: NDArr
             noise_var[:, kk] = side_var[:, sides].mean(axis=1)
         return noise_var
     return np.repeat(white[:, None], K, axis=1)
+
+
+def _masked_sideband_noise(y: NDArray[Any], mask: NDArray[np.bool_], Rb: NDArray[np.float64],
+                           beta: NDArray[np.float64], *, ds: _LsqDesign, K: int, white: float) -> NDArray[np.float64]:
+    """:func:`_sideband_noise` for one probe with masked samples, from the residual at its usable samples.
+
+    The residual of the global fit is formed in every block (0 at masked samples) and projected on
+    the sidebands (k ± ½) f0; the noise variance is Σ_b (rᵀw)² / Σ_b Σ_usable w², pooled over the
+    blocks (a block loses weight with its masked samples, none is dropped), which for white noise
+    of variance s² has expectation s². Without whole blocks, the white-noise estimate ``white``.
+    """
+    P, S, L, nb = ds.P, ds.S, ds.L, ds.nb
+    if nb < 1 or S == 0:
+        return np.full(K, white)
+    Wm, Ws = ds.W64[:, :P], ds.W64[:, P:]
+    Lc = np.einsum("bij,j->bi", Rb, beta)  # local model coefficients, (nb, P)
+    good = ~mask[: nb * L].reshape(nb, L)
+    res = np.where(good, np.asarray(y[: nb * L], dtype=np.float64).reshape(nb, L) - Lc @ Wm.T, 0.0)
+    num = np.sum((res @ Ws) ** 2, axis=0)
+    den = np.sum(good.astype(np.float64) @ Ws**2, axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        side = np.where(den > 0, num / den, np.nan)
+    side = 0.5 * (side[:S] + side[S:])
+    out = np.empty(K)
+    for kk in range(K):
+        vals = [side[s] for s in (kk, kk + 1) if s < S and np.isfinite(side[s])]
+        out[kk] = float(np.mean(vals)) if vals else white
+    return out
 
 
 def _harmonic_covariance(beta: NDArray[np.float64], Ginv: NDArray[np.float64], noise_var: NDArray[np.float64],
