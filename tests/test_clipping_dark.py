@@ -93,28 +93,49 @@ def test_clipped_channel_without_range_is_biased_no_more():
 
 
 def coverage(n_seeds: int = 50, *, with_range: bool = False) -> dict[str, float]:
-    """Fraction of seeds whose 1σ error covers the truth: masked probe's amplitudes, pair σ."""
-    z_amp, z_sig = [], []
+    """Fraction of seeds whose 1σ error covers the truth: masked probe's amplitudes, pair σ.
+
+    Pooled over the two harmonics (``"amplitude"``, ``"sigma"``, and their rms z), and per
+    harmonic k: the mean and rms of z = (estimate − truth)/error (``"amplitude_k1_mean_z"``, ...).
+    """
+    z: dict[str, list[list[float]]] = {"amplitude": [[], []], "sigma": [[], []]}
     for seed in range(n_seeds):
         meta = {"dark_counts": 0.0} | ({"adc_min_counts": -10.0, "adc_max_counts": 3.75} if with_range else {})
         tab = analyse(volts(100 + seed, clip_v=3.75), **meta)
         H = tab.harmonics
         for k in range(2):
-            z_amp.append((H.amplitude[1, k] - truth_amplitude(1, k)) / H.amplitude_err[1, k])
+            z["amplitude"][k].append((H.amplitude[1, k] - truth_amplitude(1, k)) / H.amplitude_err[1, k])
             e = pair(tab, k + 1)
-            z_sig.append((e.sigma_per_m - SIGMA) / e.sigma_err_per_m)
-    za, zs = np.abs(z_amp), np.abs(z_sig)
-    return {"amplitude": float(np.mean(za < 1)), "sigma": float(np.mean(zs < 1)),
-            "amplitude_rms_z": float(np.sqrt(np.mean(za**2))), "sigma_rms_z": float(np.sqrt(np.mean(zs**2)))}
+            z["sigma"][k].append((e.sigma_per_m - SIGMA) / e.sigma_err_per_m)
+    out: dict[str, float] = {}
+    for key, zk in z.items():
+        za = np.abs(np.concatenate(zk))
+        out[key] = float(np.mean(za < 1))
+        out[f"{key}_rms_z"] = float(np.sqrt(np.mean(za**2)))
+    for key, zk in z.items():
+        for k, v in enumerate(zk, start=1):
+            out[f"{key}_k{k}_mean_z"] = float(np.mean(v))
+            out[f"{key}_k{k}_rms_z"] = float(np.sqrt(np.mean(np.square(v))))
+    return out
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="the masked probe's fundamental is biased low by about 1.8 of its errors (spread "
-                          "right): an open selection effect of the clip mask on noisy δh", strict=False)
 def test_masked_errors_cover_the_truth_at_the_nominal_rate():
+    """1σ errors of the masked probe cover the truth at the nominal 68.3 %, with no bias.
+
+    The bands are 3 standard errors of the statistics over the seeds: coverage of the 100 pooled z
+    within 0.683 ± 3·√(0.683·0.317/100) (the former upper bound, 1.0, let errors of any size pass),
+    each harmonic's mean z within ±3/√50 and its rms z within 1 ± 3/√(2·50). Before the clip band
+    (docs/signal.md, "Clipping") the fundamental's mean z was −1.8 and the second harmonic's rms z 1.6.
+    """
     cov = coverage(50)
+    half = 3 * np.sqrt(0.683 * 0.317 / 100)
     for key in ("amplitude", "sigma"):
         assert 0.683 / 1.5 <= cov[key] <= min(1.0, 0.683 * 1.5), cov
+        assert 0.683 - half <= cov[key] <= 0.683 + half, cov
+        for k in (1, 2):
+            assert abs(cov[f"{key}_k{k}_mean_z"]) <= 3 / np.sqrt(50), cov
+            assert abs(cov[f"{key}_k{k}_rms_z"] - 1) <= 3 / np.sqrt(100), cov
 
 
 def test_int16_counts_clipped_at_the_dtype_limits_are_masked_without_a_range():

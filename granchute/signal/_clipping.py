@@ -12,11 +12,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "CLIP_MARGIN_SIGMAS",
     "DARK_REFERENCE_FRACTION",
     "FLAT_MIN_FRACTION",
     "FLAT_MIN_RUN",
     "FLAT_PILE_UP",
     "FlatTopTracker",
+    "clip_band_mask",
     "dark_bias_message",
     "probe_label",
 ]
@@ -30,6 +32,9 @@ FLAT_PILE_UP = 3.0
 
 A smooth quantised crest never exceeds 1/(√2 − 1) ≈ 2.4 (the time spent within the top level over
 the time spent within the next one); a clipped channel piles its clipped samples on one value."""
+CLIP_MARGIN_SIGMAS = 3.0
+"""Margin of the model's clip band, in per-count noise rms (see :func:`clip_band_mask`): a count
+clips there with a probability of at most 0.13 % per count."""
 DARK_REFERENCE_FRACTION = 0.03
 """Hypothetical dark offset of the unknown-dark warning, as a fraction of the brightest probe's mean
 level (an amplifier offset of 0.08 V on a 2.7 V signal)."""
@@ -39,6 +44,44 @@ def probe_label(p: int, x_m: ArrayLike | None) -> str:
     """``"probe p (x = … m)"`` for messages."""
     x = None if x_m is None else np.asarray(x_m, dtype=np.float64).ravel()
     return f"probe {p}" if x is None or p >= x.size else f"probe {p} (x = {x[p]:g} m)"
+
+
+def clip_band_mask(model: NDArray[np.float64], clip_dh: NDArray[np.float64], noise_rms: float, *,
+                   margin: float = CLIP_MARGIN_SIGMAS) -> NDArray[np.bool_]:
+    """Blocks where clipping could have happened for some noise draw, from the fitted model of δh.
+
+    Rule (docs/signal.md, "Clipping"): a block is in the band when the model, at either edge of
+    the block (half-way to the neighbouring blocks), comes within ``margin`` × ``noise_rms`` of a
+    clip level: below ``clip_dh[0] + margin·s`` or above ``clip_dh[1] − margin·s``. The band is set
+    by the model, not by the noise of the block, so masking it takes no sample according to its
+    noise (masking only the clipped blocks keeps, near the level, those whose noise leaned away
+    from it: a censoring bias of the crests).
+
+    Parameters
+    ----------
+    model : ndarray, shape (n,)
+        Fitted δh at every block [m or L_a].
+    clip_dh : ndarray, shape (2,)
+        Clip levels in δh: clipped below ``clip_dh[0]`` and above ``clip_dh[1]`` (±inf: none)
+        [m or L_a].
+    noise_rms : float
+        Noise rms of one count in δh units [m or L_a] (the block's residual rms × √block, an upper
+        bound for noise that is not white at the source rate).
+    margin : float
+        Half-width of the band in ``noise_rms``.
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+        True in the band.
+    """
+    m = np.asarray(model, dtype=np.float64)
+    prev = np.concatenate([m[:1], m[:-1]])
+    nxt = np.concatenate([m[1:], m[-1:]])
+    lo = np.minimum(m, 0.5 * (m + np.minimum(prev, nxt)))
+    hi = np.maximum(m, 0.5 * (m + np.maximum(prev, nxt)))
+    d = margin * noise_rms
+    return np.asarray((lo < clip_dh[0] + d) | (hi > clip_dh[1] - d), dtype=bool)
 
 
 class _Side(NamedTuple):

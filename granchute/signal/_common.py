@@ -1,4 +1,5 @@
-"""Helpers shared by the stages of the signal chain: the input record, fast lengths, Legendre detrend."""
+"""Helpers shared by the stages of the signal chain: the input record, the raw harmonic fit, fast lengths,
+Legendre detrend."""
 
 from __future__ import annotations
 
@@ -43,6 +44,40 @@ class SignalInput(NamedTuple):
     block: int
     source_fs_hz: float
     unit: str
+
+
+class HarmonicFit(NamedTuple):
+    """Raw result of one extraction method, in the time frame of the first sample of δh.
+
+    Attributes
+    ----------
+    c : ndarray of complex, shape (n_probes, K)
+        Complex amplitudes c = a e^{−iφ} [unit].
+    cov : ndarray, shape (n_probes, K, 2, 2)
+        Covariance of (Re c, Im c) [unit²].
+    per_cycle : ndarray of complex, shape (n_probes, n_blocks, K)
+        Complex amplitude of each block (NaN where masked) [unit].
+    noise_var : ndarray, shape (n_probes, K)
+        Noise variance per sample around each harmonic [unit²].
+    per_cycle_var : ndarray, shape (n_probes, K)
+        Noise-based variance of one component of a block's amplitude [unit²].
+    block_s : float
+        Duration of one block [s].
+    warnings : list of str
+        Data-quality messages.
+    coef : ndarray, shape (n_probes, npoly + 2 K), or None
+        Global least-squares coefficients (drift polynomial, then the cos and sin of each harmonic;
+        zero for dropped harmonics), for the model of δh; None for the FFT.
+    """
+
+    c: NDArray[np.complex128]
+    cov: NDArray[np.float64]
+    per_cycle: NDArray[np.complex128]
+    noise_var: NDArray[np.float64]
+    per_cycle_var: NDArray[np.float64]
+    block_s: float
+    warnings: list[str]
+    coef: NDArray[np.float64] | None = None
 
 
 def as_input(dh: DeltaH | ArrayLike, fs_hz: float | None, t0_s: float | None,

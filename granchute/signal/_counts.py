@@ -68,6 +68,11 @@ class DeltaH:
         Data-quality messages (also issued as :class:`DataQualityWarning`).
     mean_level : ndarray, shape (n_probes,), or None
         Mean of the usable dark-corrected counts per probe [file unit].
+    clip_dh : ndarray, shape (n_probes, 2), or None
+        Clip levels of every probe in δh units [m or L_a]: a count with δh below column 0 (the light
+        at the top clip level) or above column 1 (the bottom one) is clipped; −inf / +inf where the
+        probe has no such level; None when no probe has one. The harmonics use it to widen the clip
+        mask by the model (docs/signal.md, "Clipping").
     """
 
     dh: NDArray[np.floating[Any]]
@@ -83,6 +88,7 @@ class DeltaH:
     n_source_samples: int
     warnings: tuple[str, ...] = ()
     mean_level: NDArray[np.float64] | None = None
+    clip_dh: NDArray[np.float64] | None = None
 
     @property
     def unit(self) -> str:
@@ -228,17 +234,49 @@ def counts_to_dh(
                       adc_max_counts=adc_max_counts, nonpositive=nonpositive, source=source,
                       detect_flat=detect_flat)
     warns = _quality_messages(tot, source, probe_x_m)
-    flat_msgs, _ = _mask_flat_tops(tot, dark_counts, source, probe_x_m)
+    flat_msgs, flat_levels = _mask_flat_tops(tot, dark_counts, source, probe_x_m)
     warns += flat_msgs
     total, mask, level = _block_means(tot, b, ftype)
-    dh = _normalised_log(total, mask, ftype, source)
-    dh *= ftype(-(la_m if la_m is not None else 1.0))
+    dh, log_offset = _normalised_log(total, mask, ftype, source)
+    scale = -(la_m if la_m is not None else 1.0)
+    dh *= ftype(scale)
+    clip_dh = _clip_levels_dh(tot.n_probes, adc_min_counts, adc_max_counts, flat_levels=flat_levels,
+                              dark_counts=dark_counts, log_offset=log_offset, scale=scale)
     for w in warns:
         warnings.warn(w, DataQualityWarning, stacklevel=2)
     return DeltaH(dh=dh, fs_hz=fs_hz / b, t0_s=float(t0_s), delay_s=(b - 1) / (2.0 * fs_hz), block=b,
                   source_fs_hz=float(fs_hz), la_m=la_m, mask=mask, n_nonpositive=tot.n_nonpositive,
                   n_saturated=tot.n_saturated, n_source_samples=tot.n_read, warnings=tuple(warns),
-                  mean_level=level)
+                  mean_level=level, clip_dh=clip_dh)
+
+
+def _clip_levels_dh(n_probes: int, adc_min: float | None, adc_max: float | None, *,
+                    flat_levels: list[tuple[int, bool, float]], dark_counts: float | ArrayLike | None,
+                    log_offset: NDArray[np.float64], scale: float) -> NDArray[np.float64] | None:
+    """The clip levels of every probe as δh = scale · (ln(C − dark) − offset) (see ``DeltaH.clip_dh``).
+
+    The top light level (the ADC maximum or a flat top, the lower of the two) bounds δh from below,
+    the bottom one from above; a bottom level at or below the dark level has no logarithm and is
+    left to the non-positive counts.
+    """
+    top = np.full(n_probes, np.inf if adc_max is None else float(adc_max))
+    bottom = np.full(n_probes, -np.inf if adc_min is None else float(adc_min))
+    for p, is_top, lvl in flat_levels:
+        if is_top:
+            top[p] = min(top[p], lvl)
+        else:
+            bottom[p] = max(bottom[p], lvl)
+    if not (np.isfinite(top).any() or np.isfinite(bottom).any()):
+        return None
+    dark = np.zeros(n_probes) if dark_counts is None else np.broadcast_to(
+        np.asarray(dark_counts, dtype=np.float64).ravel(), (n_probes,))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lt = np.where(np.isfinite(top) & (top > dark), np.log(np.maximum(top - dark, 1e-300)), np.inf)
+        lb = np.where(np.isfinite(bottom) & (bottom > dark), np.log(np.maximum(bottom - dark, 1e-300)), -np.inf)
+        out = np.stack([scale * (lt - log_offset), scale * (lb - log_offset)], axis=1)
+    out[~np.isfinite(lt), 0] = -np.inf
+    out[~np.isfinite(lb), 1] = np.inf
+    return np.asarray(out, dtype=np.float64)
 
 
 def _mask_flat_tops(tot: _BlockTotals, dark_counts: float | ArrayLike | None, source: str,
@@ -377,13 +415,15 @@ def _block_means(tot: _BlockTotals, b: int, ftype: type[np.floating[Any]]
 
 
 def _normalised_log(total: NDArray[Any], mask: NDArray[np.bool_] | None, ftype: type[np.floating[Any]],
-                    source: str) -> NDArray[Any]:
+                    source: str) -> tuple[NDArray[Any], NDArray[np.float64]]:
     """ln of the block means minus its mean over the usable samples (0 at masked ones), per probe.
 
     Each probe is first divided by a reference level (a median), so that the float32 log keeps
-    full resolution.
+    full resolution. Returns the normalised log and the offset subtracted from ln of the block
+    means per probe (ln of the reference plus the mean).
     """
     dh = np.empty_like(total)
+    offset = np.empty(total.shape[0])
     for p in range(total.shape[0]):
         row = total[p]
         good = ~mask[p] if mask is not None else None
@@ -402,8 +442,10 @@ def _normalised_log(total: NDArray[Any], mask: NDArray[np.bool_] | None, ftype: 
             dh[p] -= ftype(mean)
             dh[p][~good] = 0
         else:
-            dh[p] -= ftype(np.mean(dh[p], dtype=np.float64))
-    return dh
+            mean = float(np.mean(dh[p], dtype=np.float64))
+            dh[p] -= ftype(mean)
+        offset[p] = math.log(ref) + float(ftype(mean))
+    return dh, offset
 
 
 def _quality_messages(tot: _BlockTotals, source: str, probe_x_m: ArrayLike | None = None) -> list[str]:

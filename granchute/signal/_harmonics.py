@@ -18,8 +18,10 @@ from numpy.typing import ArrayLike, NDArray
 from granchute._numerics import wrap_phase
 from granchute._runtime import single_thread_blas
 from granchute.errors import OptionError, RecordingError
-from granchute.signal._common import as_input
+from granchute.signal._clipping import clip_band_mask
+from granchute.signal._common import HarmonicFit, SignalInput, as_input
 from granchute.signal._counts import DeltaH, block_response
+from granchute.signal._fft_method import fft_bins
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -137,36 +139,6 @@ class Harmonics:
                 "phase_err_rad": self.phase_err_rad.tolist()}
 
 
-class HarmonicFit(NamedTuple):
-    """Raw result of one extraction method, in the time frame of the first sample of δh.
-
-    Attributes
-    ----------
-    c : ndarray of complex, shape (n_probes, K)
-        Complex amplitudes c = a e^{−iφ} [unit].
-    cov : ndarray, shape (n_probes, K, 2, 2)
-        Covariance of (Re c, Im c) [unit²].
-    per_cycle : ndarray of complex, shape (n_probes, n_blocks, K)
-        Complex amplitude of each block (NaN where masked) [unit].
-    noise_var : ndarray, shape (n_probes, K)
-        Noise variance per sample around each harmonic [unit²].
-    per_cycle_var : ndarray, shape (n_probes, K)
-        Noise-based variance of one component of a block's amplitude [unit²].
-    block_s : float
-        Duration of one block [s].
-    warnings : list of str
-        Data-quality messages.
-    """
-
-    c: NDArray[np.complex128]
-    cov: NDArray[np.float64]
-    per_cycle: NDArray[np.complex128]
-    noise_var: NDArray[np.float64]
-    per_cycle_var: NDArray[np.float64]
-    block_s: float
-    warnings: list[str]
-
-
 def _chi2_ratio_99(dof: int) -> float:
     """99 % quantile of χ²(dof)/dof (Wilson–Hilferty), for the scatter test."""
     z = 2.3263478740408408
@@ -223,7 +195,9 @@ def extract_harmonics(
     cycles_per_block : int, keyword-only
         Cycles per block for the cycle-by-cycle values.
     mask : array_like of bool, optional
-        True where samples are unusable (excluded from the fit).
+        True where samples are unusable (excluded from the fit). By default the mask of a
+        :class:`DeltaH`, widened on its clipped probes to the model's clip band (fit, band, refit;
+        docs/signal.md, "Clipping"); a mask given here is used as it is.
 
     Returns
     -------
@@ -231,13 +205,16 @@ def extract_harmonics(
     """
     f0_hz, K = _check_extraction(f0_hz, harmonics, method)
     inp = as_input(dh, fs_hz, t0_s, mask)
+    _check_record(inp.y.shape[1], inp.fs_hz, f0_hz, K)
+    D, cpb = int(drift_degree), int(cycles_per_block)
+    if isinstance(dh, DeltaH) and mask is None:
+        inp = _widen_clip_masks(inp, dh, f0_hz, K=K, D=D, cpb=cpb)
     y, fs = inp.y, inp.fs_hz
-    _check_record(y.shape[1], fs, f0_hz, K)
     if method == "lsq":
         with single_thread_blas():
-            fit = _lsq(y, fs, f0_hz, K=K, D=int(drift_degree), cpb=int(cycles_per_block), mask=inp.mask)
+            fit = _lsq(y, fs, f0_hz, K=K, D=D, cpb=cpb, mask=inp.mask)
     else:
-        fit = _fft_bins(y, fs, f0_hz, K=K, D=int(drift_degree), mask=inp.mask)
+        fit = fft_bins(y, fs, f0_hz, K=K, D=D, mask=inp.mask)
     k = np.arange(1, K + 1)
     freqs = k * f0_hz
     # refer to t_ref: c_ref = c e^{-iω (t_first - t_ref)}; correct the block-mean gain
@@ -416,7 +393,44 @@ def _lsq(y: NDArray[Any], fs: float, f0: float, *, K: int, D: int, cpb: int,
     cov[inv.dropped] = np.nan
     per, per_var = _per_block_fits(Q, M, noise_var, blk_bad=blk_bad, ds=ds, K=K)
     per[np.broadcast_to(inv.dropped[:, None, :], per.shape)] = np.nan
-    return HarmonicFit(c, cov, per, noise_var, per_var, L / fs, _dropped_messages(inv, mask))
+    return HarmonicFit(c, cov, per, noise_var, per_var, L / fs, _dropped_messages(inv, mask), coef=beta)
+
+
+def _widen_clip_masks(inp: SignalInput, dh: DeltaH, f0: float, *, K: int, D: int, cpb: int) -> SignalInput:
+    """The input with the mask of every clipped probe widened to the model's clip band.
+
+    A mask made of the clipped samples depends on the noise: near a clip level, the blocks whose
+    noise crossed it are masked and the survivors lean the other way, which flattens the fitted
+    crest (the amplitude comes out low by about 2 of its errors at 0.3 % noise per sample). The
+    remedy (docs/signal.md, "Clipping"): fit once with that mask, then mask every block of a probe
+    with clipped samples where the fitted model (drift and harmonics) comes within
+    :data:`~granchute.signal._clipping.CLIP_MARGIN_SIGMAS` per-sample noise rms of a clip level,
+    a band that does not depend on the noise draw (see :func:`clip_band_mask`). Probes without
+    clipped samples, and arrays, are left as they are.
+    """
+    if dh.clip_dh is None or inp.mask is None:
+        return inp
+    clipped = [p for p in range(inp.y.shape[0]) if dh.n_saturated[p] > 0 and inp.mask[p].any()
+               and not np.all(np.isinf(dh.clip_dh[p]))]
+    if not clipped:
+        return inp
+    with single_thread_blas():
+        first = _lsq(inp.y, inp.fs_hz, f0, K=K, D=D, cpb=cpb, mask=inp.mask)
+    assert first.coef is not None
+    n = inp.y.shape[1]
+    ds = _lsq_design(n, inp.fs_hz, f0, K=K, D=D, cpb=cpb)
+    mask = inp.mask.copy()
+    for p in clipped:
+        model = np.empty(n)
+        for i0 in range(0, n, 1 << 16):
+            idx = np.arange(i0, min(n, i0 + (1 << 16)))
+            model[idx] = _global_basis(idx, ds.delta, D, ds.w) @ first.coef[p]
+        good = ~mask[p]
+        resid = np.asarray(inp.y[p][good], dtype=np.float64) - model[good]
+        rms = math.sqrt(inp.block * float(np.mean(resid**2))) if resid.size else 0.0  # per count
+        mask[p] |= clip_band_mask(model, dh.clip_dh[p], rms)
+    y = np.where(mask, 0, inp.y).astype(inp.y.dtype)
+    return inp._replace(y=y, mask=mask)
 
 
 MAX_VARIANCE_INFLATION = 10.0
@@ -654,62 +668,3 @@ def _global_basis(idx: NDArray[np.int64], delta: float, D: int, w: NDArray[np.fl
     cols = [u**d for d in range(D + 1)]
     th = np.outer(idx, w)
     return np.column_stack([*cols, np.cos(th), np.sin(th)])
-
-
-def _fft_bins(y: NDArray[Any], fs: float, f0: float, *, K: int, D: int,
-              mask: NDArray[np.bool_] | None) -> HarmonicFit:
-    """The paper's FFT over an integer number of cycles (trim or spline-resample onto whole periods)."""
-    from granchute import fft as _fft
-
-    P_rows, n = y.shape
-    warns: list[str] = []
-    y = np.asarray(y, dtype=np.float64)
-    if mask is not None:
-        y = y.copy()
-        t_idx = np.arange(n)
-        for p in range(P_rows):
-            if mask[p].any():
-                g = ~mask[p]
-                y[p, ~g] = np.interp(t_idx[~g], t_idx[g], y[p, g])
-    spp = fs / f0
-    n_cyc = math.floor(n / spp + 1e-9)
-    if abs(spp - round(spp)) < 1e-9 * spp:
-        pp = round(spp)
-        z = y[:, : n_cyc * pp]
-    else:
-        from scipy.interpolate import make_interp_spline
-
-        pp = math.floor(spp)
-        if pp < 2 * K + 2:
-            raise RecordingError(f"{spp:g} samples per period are too few for {K} harmonics by FFT")
-        t_new = np.arange(n_cyc * pp) * (spp / pp)  # in input samples
-        spl = make_interp_spline(np.arange(n, dtype=np.float64), y, k=3, axis=1)
-        z = spl(t_new)
-    Mn = z.shape[1]
-    if D >= 0:
-        # drift from the cycle means, which hold no harmonic at all over whole periods: a polynomial
-        # fitted to the samples themselves would absorb part of each harmonic
-        u = np.linspace(-1.0, 1.0, Mn)
-        means = z.reshape(P_rows, n_cyc, pp).mean(axis=2)
-        uc = u.reshape(n_cyc, pp).mean(axis=1)
-        deg = min(D, n_cyc - 1)
-        coef, *_ = np.linalg.lstsq(np.polynomial.legendre.legvander(uc, deg), means.T, rcond=None)
-        z = z - (np.polynomial.legendre.legvander(u, deg) @ coef).T
-    X = _fft.rfft(z)
-    kb = np.arange(1, K + 1) * n_cyc
-    c = 2.0 * X[:, kb] / Mn  # X = M c / 2 for y = Re(c e^{iωt})
-    # noise from neighbouring (non-harmonic) bins
-    J = max(1, min(8, n_cyc // 2 - 1)) if n_cyc >= 4 else 1
-    noise = np.empty((P_rows, K))
-    for i, b in enumerate(kb):
-        nbins = [b + d for d in range(-J, J + 1) if d != 0 and 0 < b + d < X.shape[1] and (b + d) % n_cyc]
-        if not nbins:
-            nbins = [b + 1]
-        noise[:, i] = np.mean(np.abs(X[:, nbins]) ** 2, axis=1) / Mn  # = s² for white noise
-    var_c = 2.0 * noise / Mn
-    cov = np.zeros((P_rows, K, 2, 2))
-    cov[..., 0, 0] = cov[..., 1, 1] = var_c
-    Xc = _fft.rfft(z.reshape(P_rows, n_cyc, pp))
-    per = (2.0 * Xc[:, :, 1:K + 1] / pp).astype(np.complex128)
-    return HarmonicFit(c.astype(np.complex128), cov, per, noise, 2.0 * noise / pp, 1.0 / f0, warns)
-
