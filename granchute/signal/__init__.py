@@ -13,7 +13,9 @@ module per step (docs/signal.md):
   at the known frequency (``"lsq"``, the default, exact for any number of cycles and samples per
   period) or by the paper's FFT over an integer number of cycles (``"fft"``), with cycle-by-cycle
   complex amplitudes, calibrated 1σ errors from the noise around each harmonic and the
-  cycle-to-cycle scatter, and slow drift fitted jointly (``"lsq"``).
+  cycle-to-cycle scatter, and slow drift fitted jointly (``"lsq"``); on a clipped probe, the mask
+  widened to the model's clip band before the final fit. ``_fft_method`` holds the FFT extraction,
+  ``_clipping`` the flat-top detection, the clip band and the dark-level warning.
 * ``_noise`` — :func:`noise_spectra`: the residual spectra next to each harmonic
   (:class:`NoiseSpectra`), for the correlated-noise errors of :mod:`granchute.dispersion`.
 * ``_forcing`` — :func:`estimate_forcing_hz`: f0 from the spectrum, refined by the phase
