@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -152,16 +152,22 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
 
 
 def write_recording_report(paths: Sequence[str | Path], figdir: str | Path, *, pdf: bool = False,
+                           reader: Callable[[str | Path], Any] | None = None,
                            **analysis_options: Any) -> list[Path]:
-    """Figures 6, 7 and 8 and the dispersion table of each recording, written to ``figdir``."""
+    """Figures 6, 7 and 8 and the dispersion table of each recording, written to ``figdir``.
+
+    ``reader`` reads one recording (default :func:`granchute.recording.read_recording`; the
+    command line passes its input mapping through :func:`granchute.recording.read_mapped`).
+    """
     from granchute import dispersion, plots, signal
     from granchute.recording import read_recording
 
+    read = reader or read_recording
     figs = Path(figdir)
     figs.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     for path, stem in zip(paths, unique_labels(paths), strict=True):
-        rec = read_recording(path)
+        rec = read(path)
         table = dispersion.analyze_recording(rec, **analysis_options)
         df = table.to_frame()
         written.append(_write_csv(df, figs / f"{stem}_dispersion.csv"))
@@ -179,7 +185,7 @@ def write_recording_report(paths: Sequence[str | Path], figdir: str | Path, *, p
 
 
 def write_report(sources: Sequence[str | Path], figdir: str | Path, *, pdf: bool = False,
-                 **analysis_options: Any) -> list[Path]:
+                 reader: Callable[[str | Path], Any] | None = None, **analysis_options: Any) -> list[Path]:
     """Report each source: a campaign OUTDIR (folder) or recordings (files)."""
     written: list[Path] = []
     first: dict[Path, int] = {}
@@ -193,5 +199,5 @@ def write_report(sources: Sequence[str | Path], figdir: str | Path, *, pdf: bool
     for s, label in zip(dirs, unique_labels(dirs), strict=True):
         written += write_campaign_report(s, Path(figdir) / label if len(unique) > 1 else figdir, pdf=pdf)
     if files:
-        written += write_recording_report(files, figdir, pdf=pdf, **analysis_options)
+        written += write_recording_report(files, figdir, pdf=pdf, reader=reader, **analysis_options)
     return written

@@ -1,5 +1,5 @@
 """What every ``granchute`` command shares: the command record, argument types, JSON output, the
-global options and logging, and the mapping of errors to exit statuses.
+global options and logging, the input flags of a lab's files, and the mapping of errors to exit statuses.
 
 Only argparse, os and sys are imported at start-up (json and logging when they are used), so that
 ``import granchute.cli`` and ``granchute --help`` stay fast.
@@ -22,9 +22,11 @@ __all__ = [
     "Command",
     "UsageError",
     "add_global_options",
+    "add_input_arguments",
     "configure_logging",
     "exit_status",
     "float_list",
+    "input_mapping",
     "one_line",
     "print_json",
     "silence_stdout",
@@ -115,3 +117,75 @@ def silence_stdout() -> None:
         os.dup2(devnull, sys.stdout.fileno())
     except (OSError, ValueError, AttributeError):  # stdout is not a file (a test's StringIO) or is gone
         pass
+
+
+# ------------------------------------------------------------------ the input flags (a lab's own files)
+def _text_list(text: str) -> list[str]:
+    """Parse ``"A,B"`` into names (argparse type)."""
+    items = [v.strip() for v in text.split(",") if v.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated names or 0-based indices")
+    return items
+
+
+def _range(text: str) -> list[float]:
+    vals = float_list(text)
+    if len(vals) != 2 or not vals[0] < vals[1]:
+        raise argparse.ArgumentTypeError(f"{text!r}: give MIN,MAX with MIN < MAX (e.g. --adc-range-v=-5,5)")
+    return vals
+
+
+def _rows(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"--skip-rows {text!r}: give a whole number of lines >= 0")
+    return v
+
+
+def add_input_arguments(parser: argparse.ArgumentParser) -> None:
+    """The input flags shared by ``analyze``, ``convert``, ``calibrate`` and ``report`` (docs/formats.md).
+
+    Which channels of a lab's file are the probes, and metadata the file may lack. Precedence:
+    these flags, then the file's own metadata, then the ``--lab`` profile.
+    """
+    g = parser.add_argument_group("input (a lab's own files; docs/formats.md, \"A lab's own files\")")
+    g.add_argument("--channels", type=_text_list, metavar="A,B,...",
+                   help="probe channels, upstream first: TDMS channel names (group/channel when ambiguous), CSV "
+                        "columns, HDF5 dataset paths, or 0-based column indices")
+    g.add_argument("--variable", metavar="NAME", help="MAT variable or HDF5 dataset holding a 2-D array "
+                                                       "(probes along its short axis)")
+    g.add_argument("--time-column", metavar="NAME", help="CSV time column: never a probe; gives fs if none is given")
+    g.add_argument("--skip-rows", type=_rows, metavar="N", help="CSV lines before the header row")
+    g.add_argument("--probe-x-m", type=float_list, metavar="X1,X2,...", help="probe positions [m]")
+    g.add_argument("--fs-hz", type=float, help="sampling rate [Hz] (for files without one)")
+    g.add_argument("--la-mm", type=float, help="attenuation length L_a [mm] (else from the file or its material)")
+    g.add_argument("--forcing-hz", type=float, help="forcing frequency [Hz] (else from the file, else estimated)")
+    g.add_argument("--adc-range-v", type=_range, metavar="MIN,MAX",
+                   help="ADC limits in the file's unit; samples at them are masked (write --adc-range-v=-5,5)")
+    g.add_argument("--dark-counts", type=float_list, metavar="D[,D2,...]",
+                   help="dark level in the file's unit (counts or volts), one or one per probe")
+    g.add_argument("--dark-file", metavar="FILE", help="lamp-off recording: its per-channel mean is the dark level")
+    g.add_argument("--lab", metavar="PROFILE.toml", help="lab profile: the lab's standing values")
+    g.add_argument("--calibration", metavar="CALIBRATION.toml", help="L_a and I0 per probe (granchute calibrate)")
+
+
+def input_mapping(args: argparse.Namespace) -> tuple[Any, Any]:
+    """``(flags, profile)``: the InputMapping of the input flags, and of the ``--lab`` profile (or None)."""
+    from granchute.recording import InputMapping, load_lab_profile
+
+    def tup(v: Any) -> Any:
+        return None if v is None else tuple(v)
+
+    la_mm = getattr(args, "la_mm", None)
+    flags = InputMapping(
+        channels=tup(getattr(args, "channels", None)), variable=getattr(args, "variable", None),
+        time_column=getattr(args, "time_column", None), skip_rows=getattr(args, "skip_rows", None),
+        adc_range=tup(getattr(args, "adc_range_v", None)), dark=tup(getattr(args, "dark_counts", None) or None),
+        dark_file=getattr(args, "dark_file", None), probe_x_m=tup(getattr(args, "probe_x_m", None)),
+        la_m=None if la_mm is None else la_mm * 1e-3, fs_hz=getattr(args, "fs_hz", None),
+        forcing_hz=getattr(args, "forcing_hz", None), calibration=getattr(args, "calibration", None))
+    lab = getattr(args, "lab", None)
+    return flags, (None if lab is None else load_lab_profile(lab))

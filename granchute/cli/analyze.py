@@ -11,7 +11,7 @@ import math
 import sys
 from typing import TYPE_CHECKING, Any
 
-from granchute.cli._common import Command, float_list, print_json
+from granchute.cli._common import Command, add_input_arguments, input_mapping, print_json
 
 if TYPE_CHECKING:  # pragma: no cover - the library is imported when the command runs
     from granchute.dispersion import DispersionTable
@@ -40,31 +40,19 @@ def _block(text: str) -> int | str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of ``granchute analyze`` (docs/cli.md)."""
     p.add_argument("recordings", nargs="+", metavar="RECORDING", help="recording files (.npz, .csv, .tdms, .mat, .h5)")
-    p.add_argument("--la-mm", type=float, help="attenuation length L_a [mm] (else from the file or its material)")
-    p.add_argument("--forcing-hz", type=float, help="forcing frequency [Hz] (else from the file, else estimated)")
     p.add_argument("--harmonics", type=_positive_int, default=10, metavar="K", help="harmonics to extract (default 10)")
-    p.add_argument("--probe-x-m", type=float_list, metavar="X1,X2,...", help="probe positions [m]")
-    p.add_argument("--dark-counts", type=float_list, metavar="D[,D2,...]", help="dark level, one or one per probe")
-    p.add_argument("--fs-hz", type=float, help="sampling rate [Hz] (for files without one)")
     p.add_argument("--speed-guess-m-s", type=float, help="phase-velocity guess for the cycle count [m/s]")
     p.add_argument("--method", choices=("lsq", "fft"), default="lsq", help="harmonic extraction (default lsq)")
     p.add_argument("--block", type=_block, default="auto", help="counts averaged before the log (default auto)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.add_argument("-o", "--output", metavar="TABLE.csv", help="write the dispersion table as CSV (atomically)")
+    add_input_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Analyse every recording and print (or write) the results; returns the exit status."""
-    from granchute.dispersion import analyze_file
-
-    dark: Any = None
-    if args.dark_counts:
-        dark = args.dark_counts[0] if len(args.dark_counts) == 1 else args.dark_counts
-    overrides = {"la_m": None if args.la_mm is None else args.la_mm * 1e-3, "forcing_hz": args.forcing_hz,
-                 "probe_x_m": args.probe_x_m, "dark_counts": dark, "fs_hz": args.fs_hz}
-    tables = [analyze_file(path, harmonics=args.harmonics, method=args.method,
-                           speed_guess_m_s=args.speed_guess_m_s, block=args.block, **overrides)
-              for path in args.recordings]
+    flags, profile = input_mapping(args)
+    tables = [_analyze_one(path, flags, profile, args) for path in args.recordings]
     rows = [r for t in tables for r in t.to_dict()]
     warns = [w for t in tables for w in t.warnings]
     recs = [_recording_info(t) for t in tables]
@@ -79,6 +67,19 @@ def run(args: argparse.Namespace) -> int:
     for w in warns:
         print(f"warning: {w}", file=sys.stderr)
     return 0
+
+
+def _analyze_one(path: str, flags: Any, profile: Any, args: argparse.Namespace) -> DispersionTable:
+    """One recording read through the input mapping, chunk by chunk, through the signal chain."""
+    from granchute.dispersion import analyze_recording
+    from granchute.recording import open_mapped
+
+    chunk_samples = 1 << 20
+    header, chunks = open_mapped(path, flags, profile, chunk_samples=chunk_samples)
+    meta = header.meta.with_overrides(source=str(path))
+    return analyze_recording(meta, chunks=(blk for _, blk in chunks), chunk_samples=chunk_samples,
+                             harmonics=args.harmonics, method=args.method, speed_guess_m_s=args.speed_guess_m_s,
+                             block=args.block)
 
 
 def _recording_info(t: DispersionTable) -> dict[str, Any]:

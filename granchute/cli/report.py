@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from granchute.cli._common import Command
+from granchute.cli._common import Command, add_input_arguments, input_mapping
 
 __all__ = ["COMMAND"]
 
@@ -16,14 +16,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--outdir", required=True, metavar="FIGDIR", help="folder for the figures and tables")
     p.add_argument("--pdf", action="store_true", help="write PDF beside each PNG")
     p.add_argument("--speed-guess-m-s", type=float, help="phase-velocity guess for the recordings' cycle counts")
+    add_input_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Write the report and print the path of every file written."""
+    from granchute.recording import read_mapped
     from granchute.report import write_report
 
+    flags, profile = input_mapping(args)
     opts = {} if args.speed_guess_m_s is None else {"speed_guess_m_s": args.speed_guess_m_s}
-    for path in write_report(args.sources, args.outdir, pdf=args.pdf, **opts):
+    for path in write_report(args.sources, args.outdir, pdf=args.pdf,
+                             reader=lambda p: read_mapped(p, flags, profile), **opts):
         print(path)
     return 0
 

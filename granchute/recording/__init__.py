@@ -16,6 +16,11 @@ suffix                layout                                                    
 ``.h5``, ``.hdf5``    dataset ``intensity``, the other names as its attributes   h5py (io)
 ====================  =========================================================  ==============
 
+**A lab's own files.** :func:`read_mapped`, :func:`mapped_header` and :func:`iter_mapped_chunks`
+read DAQ layouts (LabVIEW TDMS channels, a MAT ``data`` matrix, oscilloscope CSV, HDF5 datasets)
+through an :class:`InputMapping` (the ``--channels``, ``--variable``, ... flags) and a lab profile
+(:func:`load_lab_profile`); see docs/formats.md, "A lab's own files".
+
 Every writer is atomic (the file appears complete or not at all). A missing optional package
 raises :class:`~granchute.errors.MissingDependencyError` naming ``pip install 'granchute[io]'``.
 Keyword arguments of the readers override the file's metadata (the command-line flags path):
@@ -63,9 +68,18 @@ from granchute.recording._core import (
     _recording_from_arrays,  # noqa: F401  (the foundation name, kept for other modules)
     check_samples,
     recording_from_arrays,
+    sampling_rate_from,
 )
 from granchute.recording._csv import iter_csv_chunks, read_csv, read_csv_header, write_csv
 from granchute.recording._hdf5 import iter_h5_chunks, read_h5, read_h5_header, write_h5
+from granchute.recording._mapping import (
+    InputMapping,
+    iter_mapped_chunks,
+    load_lab_profile,
+    mapped_header,
+    open_mapped,
+    read_mapped,
+)
 from granchute.recording._mat import iter_mat_chunks, read_mat, read_mat_header, write_mat
 from granchute.recording._npz import iter_npz_chunks, read_npz, read_npz_header, write_npz
 from granchute.recording._tdms import iter_tdms_chunks, read_tdms, read_tdms_header, write_tdms
@@ -77,20 +91,27 @@ __all__ = [
     "READERS",
     "WRITERS",
     "Format",
+    "InputMapping",
     "Recording",
     "RecordingHeader",
     "SampleChecker",
     "check_samples",
     "convert_recording",
     "iter_chunks",
+    "iter_mapped_chunks",
+    "load_lab_profile",
+    "mapped_header",
+    "open_mapped",
     "read_csv",
     "read_h5",
     "read_header",
+    "read_mapped",
     "read_mat",
     "read_npz",
     "read_recording",
     "read_tdms",
     "recording_from_arrays",
+    "sampling_rate_from",
     "write_csv",
     "write_h5",
     "write_mat",

@@ -26,7 +26,44 @@ __all__ = [
     "Recording",
     "RecordingHeader",
     "SampleChecker",
+    "sampling_rate_from",
 ]
+
+FS_NAMES: tuple[str, ...] = ("fs_hz", "fs", "Fs", "sample_rate", "SampleRate")
+"""Metadata names that hold a sampling rate [Hz], in the order they are looked up."""
+
+PERIOD_NAMES: tuple[str, ...] = ("dt", "wf_increment")
+"""Metadata names that hold a sampling period [s]; the rate is its inverse, to 9 significant digits."""
+
+
+def rate_from_period(period: float) -> float:
+    """1/period rounded to 9 significant digits [Hz]: LabVIEW's ``wf_increment`` = 1e-5 s is 100000 Hz.
+
+    A DAQ stores the period as the double nearest 1/fs; its inverse is then off by one ulp or so
+    (99999.99999999999 for 1e-5), which changes block sizes and frequency grids downstream.
+    """
+    fs = 1.0 / float(period)
+    return float(f"{fs:.9g}") if math.isfinite(fs) else fs
+
+
+def sampling_rate_from(meta: Mapping[str, Any]) -> float | None:
+    """The sampling rate [Hz] a file's metadata give, or None.
+
+    Looks up ``fs_hz``, ``fs``, ``Fs``, ``sample_rate``, ``SampleRate`` (rates [Hz]) and then
+    ``dt``, ``wf_increment`` (periods [s], inverted and rounded to 9 significant digits). Values
+    that are not positive finite scalars are skipped.
+    """
+    for names, is_period in ((FS_NAMES, False), (PERIOD_NAMES, True)):
+        for name in names:
+            if name not in meta:
+                continue
+            try:
+                v = float(np.asarray(meta[name], dtype=np.float64).reshape(()))
+            except (TypeError, ValueError):
+                continue
+            if math.isfinite(v) and v > 0:
+                return rate_from_period(v) if is_period else v
+    return None
 
 METADATA_KEYS: tuple[str, ...] = (
     "la_m", "forcing_hz", "dark_counts", "volts_per_count", "adc_min_counts", "adc_max_counts",
@@ -400,10 +437,18 @@ def recording_from_arrays(data: Mapping[str, Any], src: str, overrides: Mapping[
         The file, for messages.
     overrides : mapping
         Recording fields that replace the file's values (command-line flags); ``None`` is ignored.
+        The entry ``defaults`` (a mapping of Recording fields, e.g. a lab profile's) gives values
+        used only where neither the file nor the other overrides give one.
     check_samples : bool, keyword-only
         Run :class:`SampleChecker` on the samples.
     """
     data = dict(data)
+    overrides = dict(overrides)
+    defaults = dict(overrides.pop("defaults", None) or {})
+    if data.get("fs_hz") is None:
+        fs = sampling_rate_from(data)
+        if fs is not None:
+            data["fs_hz"] = fs
     if "intensity" not in data:
         raise RecordingError(f"{src}: no 'intensity' array (expected shape (n_probes, n_samples))")
     kwargs: dict[str, Any] = {"intensity": data.pop("intensity"), "source": src}
@@ -431,6 +476,11 @@ def recording_from_arrays(data: Mapping[str, Any], src: str, overrides: Mapping[
             raise RecordingError(f"{src}: cannot override {key!r}; the metadata that flags can override are "
                                  f"{sorted(known - {'intensity', 'source', 'extra'})}")
         if v is not None:
+            kwargs[key] = v
+    for key, v in defaults.items():
+        if key not in known or key in ("intensity", "source"):
+            raise RecordingError(f"{src}: {key!r} is not a recording field a default can set")
+        if v is not None and kwargs.get(key) is None:
             kwargs[key] = v
     if kwargs.get("fs_hz") is None:
         raise RecordingError(f"{src}: no fs_hz in the file; give the sampling rate with --fs-hz")

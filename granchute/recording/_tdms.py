@@ -29,6 +29,7 @@ from granchute.recording._core import (
     RecordingHeader,
     existing_file,
     flat_metadata,
+    rate_from_period,
     recording_from_arrays,
 )
 
@@ -128,14 +129,19 @@ def _select_group(f: Any, group: str | None, src: str) -> Any:
 
 
 def _tdms_metadata(g: Any, src: str, overrides: dict[str, Any]) -> tuple[dict[str, Any], list[Any], int]:
-    channels = list(g.channels())
+    return channel_metadata(dict(g.properties), list(g.channels()), src, overrides)
+
+
+def channel_metadata(props: dict[str, Any], channels: list[Any], src: str,
+                     overrides: dict[str, Any]) -> tuple[dict[str, Any], list[Any], int]:
+    """Metadata of the probe ``channels`` (group properties ``props``), their list and their length."""
     lengths = [len(c) for c in channels]
     if len(set(lengths)) > 1:
         k = next(i for i, n in enumerate(lengths) if n != lengths[0])
         raise RecordingError(f"{src}: channel {channels[k].name!r} has {lengths[k]} samples but channel "
                              f"{channels[0].name!r} has {lengths[0]}; every probe needs the same length "
                              f"(truncate the longer channels)")
-    data: dict[str, Any] = {k: _py(v) for k, v in g.properties.items()}
+    data: dict[str, Any] = {k: _py(v) for k, v in props.items()}
     for key in str(data.pop(_JSON_KEYS, "") or "").split(","):
         if key and key in data:
             data[key] = np.asarray(json.loads(data[key]))
@@ -151,7 +157,7 @@ def _tdms_metadata(g: Any, src: str, overrides: dict[str, Any]) -> tuple[dict[st
         if not inc > 0:
             raise RecordingError(f"{src}: channel {channels[0].name!r} has wf_increment={inc!r}; expected 1/fs > 0; "
                                  f"give --fs-hz")
-        fs_wf = 1.0 / inc
+        fs_wf = rate_from_period(inc)
         fs_file = data.get("fs_hz")
         if fs_file is not None and not np.isclose(float(fs_file), fs_wf, rtol=1e-9):
             raise RecordingError(f"{src}: group property fs_hz={fs_file!r} disagrees with 1/wf_increment={fs_wf!r} "
@@ -169,7 +175,7 @@ def _tdms_metadata(g: Any, src: str, overrides: dict[str, Any]) -> tuple[dict[st
     xs = [c.properties.get("x_m") for c in channels]
     if all(v is not None for v in xs):
         data["probe_x_m"] = np.asarray([float(v) for v in xs])
-    elif overrides.get("probe_x_m") is None:
+    elif overrides.get("probe_x_m") is None and (overrides.get("defaults") or {}).get("probe_x_m") is None:
         k = next(i for i, v in enumerate(xs) if v is None)
         raise RecordingError(f"{src}: channel {channels[k].name!r} has no x_m property (the probe position); "
                              f"give the positions with --probe-x-m X1,X2,...")
@@ -230,20 +236,26 @@ def read_tdms_header(path: str | Path, *, group: str | None = None, **overrides:
 
 
 def iter_tdms_chunks(path: str | Path, header: RecordingHeader, chunk_samples: int, *,
-                     group: str | None = None) -> Iterator[NDArray[Any]]:
-    """Blocks of ``chunk_samples`` samples, streamed with npTDMS ``data_chunks()`` and re-cut to size."""
+                     group: str | None = None,
+                     channels: list[tuple[str, str]] | None = None) -> Iterator[NDArray[Any]]:
+    """Blocks of ``chunk_samples`` samples, streamed with npTDMS ``data_chunks()`` and re-cut to size.
+
+    ``channels`` lists the (group, channel) names of the probes, in order (default: every channel
+    of the one group, or of ``group``).
+    """
     tdms = _nptdms("reading TDMS recordings")
     src = str(path)
     with tdms.TdmsFile.open(str(path)) as f:
-        g = _select_group(f, group, src)
-        names = [c.name for c in g.channels()]
+        if channels is None:
+            g = _select_group(f, group, src)
+            channels = [(g.name, c.name) for c in g.channels()]
+        names = channels
         pending: list[list[NDArray[Any]]] = [[] for _ in names]
         have = [0] * len(names)
         for chunk in f.data_chunks():
-            gc = chunk[g.name]
-            for k, name in enumerate(names):
+            for k, (gname, name) in enumerate(names):
                 try:
-                    d = gc[name][:]
+                    d = chunk[gname][name][:]
                 except KeyError:
                     continue
                 if len(d):

@@ -1,0 +1,370 @@
+"""A lab's own files: DAQ layouts read through the input flags and a lab profile (docs/formats.md)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from granchute.cli import main
+from granchute.errors import RecordingError
+from granchute.recording import (
+    InputMapping,
+    Recording,
+    iter_mapped_chunks,
+    load_lab_profile,
+    mapped_header,
+    read_mapped,
+    sampling_rate_from,
+    write_recording,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+X = (0.06, 0.16, 0.36)
+F0 = 20.0
+
+
+def _need(module: str) -> None:
+    pytest.importorskip(module, reason=f"{module} (the optional extra 'io') is not installed")
+
+
+def _volts(fs: float = 1e5, n: int = 100_000, seed: int = 3) -> np.ndarray:
+    """Three probes of float volts: I = I0 exp(-h/L_a), h a growing wave at F0 [Hz], plus noise."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fs
+    out = np.empty((len(X), n))
+    for k, x in enumerate(X):
+        h = 4e-3 + 2e-4 * np.exp(1.5 * x) * np.sin(2 * np.pi * F0 * (t - x / 0.8))
+        out[k] = 0.08 + 3.0 * np.exp(-h / 3.7e-3) + 2e-3 * rng.standard_normal(n)
+    return out
+
+
+def _analyze(capsys, *argv: str) -> dict:
+    assert main(["analyze", *argv, "--json", "--harmonics", "3", "--speed-guess-m-s", "0.8",
+                 "--dark-counts", "0.08"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def _same(a: dict, b: dict) -> None:
+    ra, rb = a["dispersion"], b["dispersion"]
+    assert len(ra) == len(rb) > 0
+    for x, y in zip(ra, rb, strict=True):
+        for key in ("sigma_per_m", "phase_velocity_m_s"):
+            if x[key] is None or y[key] is None:
+                assert x[key] == y[key]
+            else:
+                assert x[key] == pytest.approx(y[key], rel=1e-9, abs=1e-12), key
+    assert any(r["phase_velocity_m_s"] is not None for r in ra)
+
+
+@pytest.fixture(scope="module")
+def volts() -> np.ndarray:
+    return _volts()
+
+
+@pytest.fixture
+def reference(tmp_path, volts, capsys):
+    path = write_recording(Recording(intensity=volts, fs_hz=1e5, probe_x_m=X), tmp_path / "ref.npz")
+    return _analyze(capsys, str(path))
+
+
+def _write_tdms_labview(path: Path, v: np.ndarray, fs: float = 1e5, *, groups: bool = False) -> Path:
+    from nptdms import ChannelObject, TdmsWriter
+
+    objs = [ChannelObject("Untitled", f"Dev1/ai{k}", v[k], properties={"wf_increment": 1.0 / fs,
+                                                                       "wf_start_offset": 0.0})
+            for k in range(v.shape[0])]
+    if groups:  # National Instruments style: several groups, one name in two of them
+        objs += [ChannelObject("Environment", "Dev1/ai0", np.arange(10.0), properties={"wf_increment": 1.0}),
+                 ChannelObject("Environment", "temperature", np.arange(10.0))]
+    with TdmsWriter(str(path)) as w:
+        w.write_segment(objs)
+    return path
+
+
+def _write_scope_csv(path: Path, v: np.ndarray, fs: float = 1e5, *, semicolon: bool = False) -> Path:
+    t = np.arange(v.shape[1]) / fs
+    sep = ";" if semicolon else ","
+    rows = np.column_stack([t, v.T])
+    lines = [sep.join(f"{x:.17g}" for x in row) for row in rows]
+    if semicolon:
+        lines = [ln.replace(".", ",") for ln in lines]
+        head = f"Gerät{sep}Oszilloskop\nDatum{sep}16.12.2026\nZeit (s){sep}Kanal A (V){sep}Kanal B (V){sep}Kanal C (V)"
+    else:
+        head = ("Model,DSO-X 2004A\nSerial Number,MY5212\nAcquisition,Normal\n\n"
+                "Time (s),Channel A (V),Channel B (V),Channel C (V)")
+    path.write_text(head + "\n" + "\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+# ------------------------------------------------------------------ the four layouts, one command each
+def test_labview_tdms_one_flag(tmp_path, volts, reference, capsys):
+    _need("nptdms")
+    path = _write_tdms_labview(tmp_path / "run.tdms", volts)
+    assert mapped_header(path, InputMapping(probe_x_m=X)).fs_hz == 100000.0  # 1/1e-5, not 99999.99999999999
+    _same(_analyze(capsys, str(path), "--probe-x-m", "0.06,0.16,0.36"), reference)
+
+
+def test_ni_tdms_several_groups(tmp_path, volts, reference, capsys):
+    _need("nptdms")
+    path = _write_tdms_labview(tmp_path / "ni.tdms", volts, groups=True)
+    out = _analyze(capsys, str(path), "--channels", "Untitled/Dev1/ai0,Dev1/ai1,Dev1/ai2",
+                   "--probe-x-m", "0.06,0.16,0.36")
+    _same(out, reference)
+
+
+def test_mat_v5_data_matrix_in_matlab_orientation(tmp_path, volts, reference, capsys, caplog):
+    scipy_io = pytest.importorskip("scipy.io")
+    path = tmp_path / "daq.mat"
+    scipy_io.savemat(path, {"data": volts.T, "Fs": 1e5, "comment": "bench 2"})  # samples × channels
+    with caplog.at_level("INFO", logger="granchute.recording"):
+        rec = read_mapped(path, InputMapping(variable="data", probe_x_m=X))
+    assert rec.intensity.shape == (3, volts.shape[1]) and rec.fs_hz == 1e5
+    assert "100000×3 (samples × channels): read as 3 probes" in caplog.text
+    _same(_analyze(capsys, str(path), "--variable", "data", "--probe-x-m", "0.06,0.16,0.36"), reference)
+
+
+def test_mat_v73(tmp_path, volts, reference, capsys):
+    _need("h5py")
+    import h5py
+
+    path = tmp_path / "daq73.mat"
+    with h5py.File(path, "w", userblock_size=512) as f:
+        f["data"] = volts  # MATLAB sees it as 100000×3 (HDF5 stores the transpose)
+        f["dt"] = np.array([[1e-5]])
+    with open(path, "r+b") as fh:
+        fh.write(b"MATLAB 7.3 MAT-file, Platform: GLNXA64".ljust(116, b" ") + b"\0" * 8 + b"\0\x02IM")
+    _same(_analyze(capsys, str(path), "--variable", "data", "--probe-x-m", "0.06,0.16,0.36"), reference)
+
+
+def test_hdf5_datasets_and_sample_rate(tmp_path, volts, reference, capsys):
+    _need("h5py")
+    import h5py
+
+    path = tmp_path / "ch.h5"
+    with h5py.File(path, "w") as f:
+        for k in range(3):
+            f[f"ch{k}"] = volts[k]
+        f.attrs["sample_rate"] = 1e5
+    _same(_analyze(capsys, str(path), "--channels", "/ch0,/ch1,/ch2", "--probe-x-m", "0.06,0.16,0.36"), reference)
+
+
+@pytest.mark.parametrize("semicolon", [False, True])
+def test_oscilloscope_csv(tmp_path, volts, reference, capsys, semicolon):
+    pytest.importorskip("pandas")
+    path = _write_scope_csv(tmp_path / "scope.csv", volts, semicolon=semicolon)
+    rec = read_mapped(path, InputMapping(probe_x_m=X))
+    assert rec.n_probes == 3 and rec.fs_hz == 1e5  # the time column is no probe, and gives fs
+    np.testing.assert_array_equal(rec.intensity, volts)
+    _same(_analyze(capsys, str(path), "--probe-x-m", "0.06,0.16,0.36"), reference)
+    named = "Zeit (s)" if semicolon else "Time (s)"
+    out = _analyze(capsys, str(path), "--time-column", named, "--channels", "1,2,3", "--probe-x-m", "0.06,0.16,0.36")
+    _same(out, reference)
+    skipped = read_mapped(path, InputMapping(skip_rows=2 if semicolon else 4, probe_x_m=X))
+    np.testing.assert_array_equal(skipped.intensity, volts)
+
+
+def test_lab_profile_and_no_flags(tmp_path, volts, reference, capsys):
+    _need("h5py")
+    import h5py
+
+    path = tmp_path / "ch.h5"
+    with h5py.File(path, "w") as f:
+        grp = f.create_group("acq")
+        for k in range(3):
+            grp[f"ch{k}"] = volts[k]
+        grp.attrs["fs"] = 1e5
+    lab = tmp_path / "bench.toml"
+    lab.write_text('channels = ["/acq/ch0", "/acq/ch1", "/acq/ch2"]\nprobe_x_m = [0.06, 0.16, 0.36]\n'
+                   'dark = 0.08\nmaterial = "glass-beads"\n')
+    prof = load_lab_profile(lab)
+    assert prof.channels == ("/acq/ch0", "/acq/ch1", "/acq/ch2") and prof.dark == (0.08,)
+    _same(_analyze(capsys, str(path), "--lab", str(lab)), reference)
+
+
+def test_precedence_flags_file_profile(tmp_path, volts):
+    _need("h5py")
+    import h5py
+
+    path = tmp_path / "ch.h5"
+    with h5py.File(path, "w") as f:
+        f["a"], f["b"] = volts[0], volts[1]
+        f.attrs["Fs"] = 5e4
+    prof = InputMapping(channels=("/a", "/b"), fs_hz=1e3, probe_x_m=(0.0, 0.1), la_m=3e-3)
+    assert mapped_header(path, InputMapping(), prof).fs_hz == 5e4  # the file beats the profile
+    h = mapped_header(path, InputMapping(fs_hz=2e4, probe_x_m=(0.0, 0.2)), prof)
+    assert h.fs_hz == 2e4 and h.probe_x_m.tolist() == [0.0, 0.2] and h.la_m == 3e-3  # flags beat both
+
+
+# ------------------------------------------------------------------ sampling rates
+@pytest.mark.parametrize("fs", [102400.0, 51200.0, 25600.0])
+def test_daq_rates(tmp_path, fs):
+    _need("nptdms")
+    _need("h5py")
+    import h5py
+    import scipy.io
+
+    v = _volts(fs=fs, n=20_000)
+    tdms = _write_tdms_labview(tmp_path / "r.tdms", v, fs)
+    mat = tmp_path / "r.mat"
+    scipy.io.savemat(mat, {"data": v.T, "dt": 1.0 / fs})
+    h5 = tmp_path / "r.h5"
+    with h5py.File(h5, "w") as f:
+        f["data"] = v.T
+        f["data"].attrs["SampleRate"] = fs
+    csv = _write_scope_csv(tmp_path / "r.csv", v, fs)
+    for path, m in ((tdms, {}), (mat, {"variable": "data"}), (h5, {"variable": "/data"}), (csv, {})):
+        assert mapped_header(path, InputMapping(probe_x_m=X, **m)).fs_hz == fs, path
+    assert main(["analyze", str(tdms), "--probe-x-m", "0.06,0.16,0.36", "--forcing-hz", "20"]) == 0
+
+
+def test_sampling_rate_names():
+    assert sampling_rate_from({"wf_increment": 1e-5}) == 100000.0
+    assert sampling_rate_from({"dt": 1 / 102400}) == 102400.0
+    assert sampling_rate_from({"Fs": 25600}) == 25600.0
+    assert sampling_rate_from({"SampleRate": np.float32(51200)}) == 51200.0
+    assert sampling_rate_from({"x": 1}) is None
+
+
+# ------------------------------------------------------------------ dark file, ADC range
+def test_dark_file_and_adc_range(tmp_path, volts):
+    _need("nptdms")
+    path = _write_tdms_labview(tmp_path / "run.tdms", volts)
+    dark_v = 0.08 + np.array([[0.0], [0.01], [0.02]]) + 1e-3 * np.random.default_rng(0).standard_normal((3, 5000))
+    dark = _write_tdms_labview(tmp_path / "dark.tdms", dark_v)
+    rec = read_mapped(path, InputMapping(probe_x_m=X, dark_file=str(dark), adc_range=(-5.0, 3.5)))
+    np.testing.assert_allclose(rec.dark_counts, dark_v.mean(axis=1), rtol=1e-12)
+    assert (rec.adc_min_counts, rec.adc_max_counts) == (-5.0, 3.5)
+    # a profile's dark file is used when neither flags nor file give a dark level; a flag's value wins
+    lab = tmp_path / "lab.toml"
+    lab.write_text('dark_file = "dark.tdms"\nprobe_x_m = [0.06, 0.16, 0.36]\n')
+    rec2 = read_mapped(path, InputMapping(), load_lab_profile(lab))
+    np.testing.assert_allclose(rec2.dark_counts, dark_v.mean(axis=1), rtol=1e-12)
+    assert read_mapped(path, InputMapping(dark=(0.05,)), load_lab_profile(lab)).dark_counts == 0.05
+
+
+# ------------------------------------------------------------------ convert
+@pytest.mark.parametrize(("make", "out", "flags"), [
+    ("tdms", "out.npz", ["--probe-x-m", "0.06,0.16,0.36"]),
+    ("csv", "out.npz", ["--probe-x-m", "0.06,0.16,0.36"]),
+    ("mat", "out.h5", ["--variable", "data", "--probe-x-m", "0.06,0.16,0.36"]),
+])
+def test_convert_then_analyze_equals_analyze(tmp_path, volts, capsys, make, out, flags):
+    if make == "tdms":
+        _need("nptdms")
+        src = _write_tdms_labview(tmp_path / "in.tdms", volts)
+    elif make == "csv":
+        src = _write_scope_csv(tmp_path / "in.csv", volts)
+    else:
+        _need("h5py")
+        import scipy.io
+
+        src = tmp_path / "in.mat"
+        scipy.io.savemat(src, {"data": volts.T, "Fs": 1e5})
+    target = tmp_path / out
+    assert main(["convert", str(src), str(target), *flags]) == 0
+    capsys.readouterr()
+    _same(_analyze(capsys, str(target)), _analyze(capsys, str(src), *flags))
+    assert main(["convert", str(src), str(target), *flags]) == 1  # no overwrite without --force
+    assert "exists; give --force" in capsys.readouterr().err
+    assert main(["convert", str(src), str(target), "--force", *flags]) == 0
+    assert main(["convert", str(src), str(src), "--force", *flags]) == 1
+
+
+# ------------------------------------------------------------------ what cannot be mapped
+def _unmappable(tmp_path: Path) -> list[tuple[list[str], list[str]]]:
+    import h5py
+    import scipy.io
+
+    v = _volts(n=2000)
+    mat = tmp_path / "daq.mat"
+    scipy.io.savemat(mat, {"data": v.T, "Fs": 1e5})
+    h5 = tmp_path / "ch.h5"
+    with h5py.File(h5, "w") as f:
+        f["ch0"], f["ch1"] = v[0], v[1]
+    ni = _write_tdms_labview(tmp_path / "ni.tdms", v, groups=True)
+    csv = tmp_path / "scope.csv"
+    csv.write_text("Time (s),A (V)\n0,1\n1e-5,x\n")
+    return [
+        ([str(mat)], ["data (2000×3)", "Fs (scalar)", "--variable"]),
+        ([str(mat), "--variable", "dta"], ["no variable 'dta'", "data (2000×3)", "--variable"]),
+        ([str(h5)], ["/ch0 (2000)", "/ch1 (2000)", "--channels"]),
+        ([str(h5), "--channels", "/ch9"], ["no dataset '/ch9'", "/ch0 (2000)", "--channels"]),
+        ([str(ni)], ["Untitled/Dev1/ai0 (2000)", "Environment/temperature (10)", "--channels"]),
+        ([str(ni), "--channels", "Dev1/ai0,Dev1/ai1"], ["Untitled/Dev1/ai0", "Environment/Dev1/ai0", "--channels"]),
+        ([str(csv), "--channels", "B"], ["'Time (s)', 'A (V)'", "--channels"]),
+    ]
+
+
+def test_unmappable_layouts_exit_1_one_line(tmp_path):
+    _need("h5py")
+    _need("nptdms")
+    for argv, expect in _unmappable(tmp_path):
+        p = subprocess.run([sys.executable, "-m", "granchute", "analyze", *argv, "--probe-x-m", "0,0.1,0.2"],
+                           capture_output=True, text=True, cwd=ROOT, timeout=120)
+        assert p.returncode == 1, (argv, p.stderr)
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+        for piece in expect:
+            assert piece in lines[0], (piece, lines[0])
+
+
+def test_unmappable_from_python(tmp_path):
+    scipy_io = pytest.importorskip("scipy.io")
+    path = tmp_path / "x.mat"
+    scipy_io.savemat(path, {"a": np.ones((4, 4))})
+    with pytest.raises(RecordingError, match=r"a \(4×4\).*--variable"):
+        read_mapped(path)
+    with pytest.raises(RecordingError, match="square"):
+        read_mapped(path, InputMapping(variable="a", probe_x_m=(0, 1, 2, 3), fs_hz=1.0))
+
+
+# ------------------------------------------------------------------ bounded memory
+CHILD = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from granchute.recording import InputMapping, iter_mapped_chunks, mapped_header
+
+    def peak_kib():
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+
+    m = InputMapping(channels=("Dev1/ai0", "Dev1/ai1", "Dev1/ai2"), probe_x_m=(0.0, 0.1, 0.2))
+    hdr = mapped_header(sys.argv[1], m)
+    total = np.zeros(hdr.n_probes)
+    base = peak_kib()
+    for start, block in iter_mapped_chunks(sys.argv[1], m, chunk_samples=1 << 18):
+        total += block.sum(axis=1, dtype=np.float64)
+    print(base, peak_kib(), repr(total.tolist()))
+""")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux's VmHWM")
+def test_mapped_tdms_chunks_have_bounded_memory(tmp_path):
+    _need("nptdms")
+    from nptdms import ChannelObject, TdmsWriter
+
+    n, seg = 1 << 24, 1 << 20  # 3 probes × 16 Mi int16 samples = 96 MiB, in LabVIEW-like segments
+    path = tmp_path / "big.tdms"
+    expect = np.zeros(3)
+    with TdmsWriter(str(path)) as w:
+        for a in range(0, n, seg):
+            blocks = [((np.arange(a, a + seg) % (1000 + k)).astype(np.int16)) for k in range(3)]
+            expect += [b.sum(dtype=np.float64) for b in blocks]
+            w.write_segment([ChannelObject("Untitled", f"Dev1/ai{k}", blocks[k],
+                                           properties={"wf_increment": 1e-5} if a == 0 else None)
+                             for k in range(3)])
+    size_kib = path.stat().st_size / 1024
+    p = subprocess.run([sys.executable, "-c", CHILD, str(path)], capture_output=True, text=True, timeout=300,
+                       cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    base, peak, total = p.stdout.split(maxsplit=2)
+    assert eval(total) == expect.tolist()
+    assert int(peak) - int(base) < size_kib / 4, (int(peak) - int(base), size_kib)
