@@ -16,7 +16,6 @@ from granchute.errors import RecordingError
 from granchute.recording import (
     InputMapping,
     Recording,
-    iter_mapped_chunks,
     load_lab_profile,
     mapped_header,
     read_mapped,
@@ -249,12 +248,13 @@ def test_dark_file_and_adc_range(tmp_path, volts):
 
 
 # ------------------------------------------------------------------ convert
-@pytest.mark.parametrize(("make", "out", "flags"), [
+@pytest.mark.parametrize("case", [
     ("tdms", "out.npz", ["--probe-x-m", "0.06,0.16,0.36"]),
     ("csv", "out.npz", ["--probe-x-m", "0.06,0.16,0.36"]),
     ("mat", "out.h5", ["--variable", "data", "--probe-x-m", "0.06,0.16,0.36"]),
 ])
-def test_convert_then_analyze_equals_analyze(tmp_path, volts, capsys, make, out, flags):
+def test_convert_then_analyze_equals_analyze(tmp_path, volts, capsys, case):
+    make, out, flags = case
     if make == "tdms":
         _need("nptdms")
         src = _write_tdms_labview(tmp_path / "in.tdms", volts)
@@ -368,3 +368,44 @@ def test_mapped_tdms_chunks_have_bounded_memory(tmp_path):
     base, peak, total = p.stdout.split(maxsplit=2)
     assert eval(total) == expect.tolist()
     assert int(peak) - int(base) < size_kib / 4, (int(peak) - int(base), size_kib)
+
+
+def test_transposed_intensity_is_turned_round(tmp_path, volts):
+    _need("h5py")
+    import h5py
+    import scipy.io
+
+    mat = tmp_path / "t.mat"
+    scipy.io.savemat(mat, {"intensity": volts.T, "fs_hz": 1e5})  # the N×2 'intensity'
+    h5 = tmp_path / "t.h5"
+    with h5py.File(h5, "w") as f:
+        f["intensity"] = volts.T
+        f["intensity"].attrs["fs"] = 1e5
+    for path in (mat, h5):
+        rec = read_mapped(path, InputMapping(probe_x_m=X))
+        np.testing.assert_array_equal(rec.intensity, volts)
+
+
+def test_the_documented_profile_reads(tmp_path):
+    text = (ROOT / "docs" / "formats.md").read_text(encoding="utf-8")
+    block = text.split("```toml\n", 1)[1].split("```", 1)[0]
+    lab = tmp_path / "bench.toml"
+    lab.write_text(block)
+    prof = load_lab_profile(lab)
+    assert prof.channels == ("Dev1/ai0", "Dev1/ai1") and prof.adc_range == (-10.0, 10.0)
+    assert prof.dark_file == str(tmp_path / "dark" / "lamp_off.tdms")
+    assert prof.calibration == str(tmp_path / "calibration" / "2026-12.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("chanels = ['a']\n")
+    with pytest.raises(RecordingError, match=r"unknown keys \['chanels'\]; the keys are"):
+        load_lab_profile(bad)
+    assert main(["analyze", "x.npz", "--lab", str(bad)]) == 1
+
+
+def test_report_on_a_tdms_takes_the_input_flags(tmp_path, volts):
+    _need("nptdms")
+    pytest.importorskip("matplotlib")
+    path = _write_tdms_labview(tmp_path / "run.tdms", volts)
+    assert main(["report", str(path), "--probe-x-m", "0.06,0.16,0.36", "--dark-counts", "0.08",
+                 "-o", str(tmp_path / "figs")]) == 0
+    assert (tmp_path / "figs" / "run_dispersion.csv").exists()

@@ -334,6 +334,8 @@ def mat_layout(path: Path, src: str, sel: Selection) -> Layout:
                                  f"same length")
         inten = np.stack(cols)
         names = tuple(sel.channels or ())
+        for c in names:
+            meta.pop(c, None)
     if inten.dtype.kind not in "iuf":
         raise RecordingError(f"{src}: {names[0]!r} holds {inten.dtype} data; expected numbers")
 

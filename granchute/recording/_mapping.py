@@ -230,9 +230,11 @@ def _native(path: Path, suffix: str, sel: Selection, src: str) -> bool:
     h5py: Any = require("h5py", extra="io", feature="reading HDF5 recordings")
     try:
         with h5py.File(path, "r") as f:
-            return "intensity" in f
+            dims = getattr(f.get("intensity"), "shape", None)
     except OSError as exc:
         raise RecordingError(f"{src}: not a readable HDF5 file (truncated or corrupt?): {exc}") from exc
+    # an (n_samples, n_probes) intensity is read through the layout reader, which turns it round
+    return dims is not None and (len(dims) != 2 or dims[0] <= dims[1] or 1 in dims)
 
 
 def _mat_native(path: Path, src: str) -> bool:
@@ -254,6 +256,12 @@ def _mat_native(path: Path, src: str) -> bool:
         except (ValueError, TypeError, OSError, EOFError, KeyError, NotImplementedError) as exc:
             raise RecordingError(f"{src}: not a readable MAT file (truncated or corrupt?): {exc}") from exc
     return dims is not None and (len(dims) != 2 or dims[0] <= dims[1] or 1 in dims)
+
+
+def _has_dataset(path: Path, name: str) -> bool:
+    h5py: Any = require("h5py", extra="io", feature="reading HDF5 recordings")
+    with h5py.File(path, "r") as f:
+        return name in f
 
 
 def _plan(path: str | Path, flags: InputMapping, profile: InputMapping | None, *,
@@ -278,6 +286,8 @@ def _plan(path: str | Path, flags: InputMapping, profile: InputMapping | None, *
             layout = csv_layout(p, src, sel, both)
         elif suffix == ".mat":
             layout = mat_layout(p, src, sel)
+        elif sel.variable is None and sel.channels is None:
+            layout = h5_layout(p, src, replace(sel, variable="/intensity") if _has_dataset(p, "intensity") else sel)
         else:
             layout = h5_layout(p, src, sel)
         log.info("%s: probes %s", src, ", ".join(layout.names))
