@@ -409,3 +409,27 @@ def test_report_on_a_tdms_takes_the_input_flags(tmp_path, volts):
     assert main(["report", str(path), "--probe-x-m", "0.06,0.16,0.36", "--dark-counts", "0.08",
                  "-o", str(tmp_path / "figs")]) == 0
     assert (tmp_path / "figs" / "run_dispersion.csv").exists()
+
+
+def test_csv_units_row_latin1_and_time_gaps(tmp_path, volts):
+    pytest.importorskip("pandas")
+    v = volts[:2, :5000]
+    t_ms = np.arange(v.shape[1]) / 1e5 * 1e3
+    rows = "\n".join(f"{a:.17g},{b:.17g},{c:.17g}" for a, b, c in zip(t_ms, v[0], v[1], strict=True))
+    path = tmp_path / "pico.csv"  # PicoScope: names, then units, a blank line, data in ms; latin-1 "µ"
+    path.write_bytes(("Interval,10 µs\nTime,Channel A,Channel B\n(ms),(V),(V)\n\n" + rows + "\n").encode("latin-1"))
+    rec = read_mapped(path, InputMapping(channels=("Channel B", "Channel A"), probe_x_m=(0.0, 0.1)))
+    assert rec.fs_hz == 1e5
+    np.testing.assert_array_equal(rec.intensity, v[::-1])
+    gap = tmp_path / "gap.csv"
+    lines = [f"{i / 1e5!r},{float(v[0, i])!r}" for i in range(200) if i != 120]
+    gap.write_text("Time (s),A (V)\n" + "\n".join(lines) + "\n")
+    with pytest.raises(RecordingError, match="data row 120: Time .*a gap in the record"):
+        read_mapped(gap, InputMapping(probe_x_m=(0.0,), fs_hz=1e5))
+
+
+def test_negative_lists_parse_as_values():
+    from granchute.cli import build_parser
+
+    args = build_parser().parse_args(["analyze", "x.tdms", "--adc-range-v", "-5,5", "--probe-x-m", "-0.1,0.2"])
+    assert args.adc_range_v == [-5.0, 5.0] and args.probe_x_m == [-0.1, 0.2]

@@ -131,7 +131,7 @@ def _text_list(text: str) -> list[str]:
 def _range(text: str) -> list[float]:
     vals = float_list(text)
     if len(vals) != 2 or not vals[0] < vals[1]:
-        raise argparse.ArgumentTypeError(f"{text!r}: give MIN,MAX with MIN < MAX (e.g. --adc-range-v=-5,5)")
+        raise argparse.ArgumentTypeError(f"{text!r}: give MIN,MAX with MIN < MAX (e.g. --adc-range-v -5,5)")
     return vals
 
 
@@ -151,6 +151,12 @@ def add_input_arguments(parser: argparse.ArgumentParser) -> None:
     Which channels of a lab's file are the probes, and metadata the file may lack. Precedence:
     these flags, then the file's own metadata, then the ``--lab`` profile.
     """
+    # let "--adc-range-v -5,5" and "--probe-x-m -0.1,0.2" read as values, like "--fs-hz -1" does
+    if hasattr(parser, "_negative_number_matcher"):
+        import re
+
+        parser._negative_number_matcher = re.compile(r"^-\d*\.?\d+(e[-+]?\d+)?(,\s*-?\d*\.?\d+(e[-+]?\d+)?)*,?$",
+                                                     re.IGNORECASE)
     g = parser.add_argument_group("input (a lab's own files; docs/formats.md, \"A lab's own files\")")
     g.add_argument("--channels", type=_text_list, metavar="A,B,...",
                    help="probe channels, upstream first: TDMS channel names (group/channel when ambiguous), CSV "
@@ -164,7 +170,7 @@ def add_input_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--la-mm", type=float, help="attenuation length L_a [mm] (else from the file or its material)")
     g.add_argument("--forcing-hz", type=float, help="forcing frequency [Hz] (else from the file, else estimated)")
     g.add_argument("--adc-range-v", type=_range, metavar="MIN,MAX",
-                   help="ADC limits in the file's unit; samples at them are masked (write --adc-range-v=-5,5)")
+                   help="ADC limits in the file's unit; samples at or beyond them are masked")
     g.add_argument("--dark-counts", type=float_list, metavar="D[,D2,...]",
                    help="dark level in the file's unit (counts or volts), one or one per probe")
     g.add_argument("--dark-file", metavar="FILE", help="lamp-off recording: its per-channel mean is the dark level")

@@ -108,9 +108,10 @@ def _index_or_name(token: str, names: list[str]) -> int | None:
     """The position of ``token`` in ``names``: exact, then case- and space-insensitive, then a 0-based index."""
     if token in names:
         return names.index(token)
-    norm = [n.strip().lower() for n in names]
-    if token.strip().lower() in norm:
-        return norm.index(token.strip().lower())
+    for norm in (lambda n: n.strip().lower(), lambda n: re.sub(r"\s*[\(\[].*?[\)\]]\s*$", "", n).strip().lower()):
+        keys = [norm(n) for n in names]
+        if norm(token) in keys:
+            return keys.index(norm(token))
     if token.strip().isdigit() and int(token) < len(names):
         return int(token)
     return None
@@ -356,13 +357,19 @@ _FS_KEYS = {"fs_hz": "fs_hz", "fs": "fs", "sample_rate": "sample_rate", "sampler
 
 @dataclass(frozen=True)
 class CsvShape:
-    """Where the data start and how they are written."""
+    """Where the header and the data start (0-based lines) and how the file is written."""
 
     header_line: int
+    data_start: int
     columns: list[str]
+    units: list[str] | None
     sep: str
     decimal: str
+    encoding: str
     meta: dict[str, Any]
+
+
+_UNIT_CELL = re.compile(r"^\s*([\(\[].*[\)\]]|[mµu]?s|[mµu]?v|seconds?|volts?|[mµu]?a|counts?|-|)\s*$", re.IGNORECASE)
 
 
 def _split(line: str, sep: str) -> list[str]:
@@ -389,31 +396,33 @@ def _guess_sep(line: str) -> tuple[str, str]:
     return ",", "."
 
 
-def csv_shape(path: Path, src: str, skip_rows: int | None) -> CsvShape:
-    """Find the header row: the last non-numeric row before the first numeric one (or the row after ``skip_rows``)."""
+def _head_lines(path: Path, skip_rows: int | None) -> tuple[list[str], str]:
+    """The lines up to and including the first numeric row (or the row after the header), and the encoding."""
+    for encoding in ("utf-8-sig", "latin-1"):
+        lines: list[str] = []
+        try:
+            with open(path, encoding=encoding, newline="") as fh:
+                for lineno, line in enumerate(fh):
+                    lines.append(line.rstrip("\r\n"))
+                    s = line.strip()
+                    past_header = skip_rows is None or lineno > skip_rows
+                    if past_header and s and not s.startswith("#"):
+                        sep, dec = _guess_sep(s)
+                        if _is_numeric(_split(s, sep), dec):
+                            break
+                    if lineno >= 10_000:
+                        break
+        except UnicodeDecodeError:
+            continue
+        return lines, encoding
+    raise AssertionError("latin-1 decodes every byte")  # pragma: no cover
+
+
+def _preamble_meta(head: list[tuple[int, str]], sep: str, dec: str, src: str) -> dict[str, Any]:
+    """``# key = value`` lines, and preamble rows naming a rate or a period (``Sample Interval,1e-05``)."""
     from granchute.recording._csv import _parse_value
 
-    lines: list[str] = []
     meta: dict[str, Any] = {}
-    try:
-        with open(path, encoding="utf-8-sig", newline="") as fh:
-            for lineno, line in enumerate(fh, 1):
-                lines.append(line.rstrip("\r\n"))
-                s = line.strip()
-                if skip_rows is None and s and not s.startswith("#"):
-                    sep, dec = _guess_sep(s)
-                    if _is_numeric(_split(s, sep), dec):
-                        break
-                elif skip_rows is not None and lineno > skip_rows + 1 and s:
-                    break
-                if lineno > 10_000:
-                    break
-    except UnicodeDecodeError as exc:
-        raise RecordingError(f"{src}: not UTF-8 text ({exc.reason}); is this a CSV file?") from None
-    first_data = len(lines) - 1
-    data_line = lines[first_data] if lines else ""
-    sep, dec = _guess_sep(data_line)
-    head = [(i, s) for i, s in enumerate(lines[:first_data]) if s.strip()]
     for i, s in head:
         st = s.strip()
         if st.startswith("#") and "=" in st:
@@ -422,32 +431,51 @@ def csv_shape(path: Path, src: str, skip_rows: int | None) -> CsvShape:
                 meta[key.strip()] = _parse_value(key.strip(), val, src, i + 1)
             continue
         cells = _split(st.lstrip("#"), sep)
-        if len(cells) >= 2 and cells[0].strip().lower().replace(" ", "_").rstrip(":") in _FS_KEYS:
-            v = cells[1].replace(dec, ".") if dec != "." else cells[1]
+        key = cells[0].strip().lower().replace(" ", "_").rstrip(":") if cells else ""
+        if len(cells) >= 2 and key in _FS_KEYS:
             try:
-                meta.setdefault(_FS_KEYS[cells[0].strip().lower().replace(" ", "_").rstrip(":")], float(v))
+                meta.setdefault(_FS_KEYS[key], float(cells[1].replace(dec, ".") if dec != "." else cells[1]))
             except ValueError:
                 pass
+    return meta
+
+
+def csv_shape(path: Path, src: str, skip_rows: int | None) -> CsvShape:
+    """Find the header row: the last non-numeric row before the first numeric one (or the row after ``skip_rows``).
+
+    A row of units under the header (``(s),(V)`` or ``second,Volt``) is recognised and skipped.
+    """
+    lines, encoding = _head_lines(path, skip_rows)
+    first_data = len(lines) - 1
+    data_line = lines[first_data] if lines else ""
+    sep, dec = _guess_sep(data_line)
+    if not _is_numeric(_split(data_line, sep), dec):
+        raise RecordingError(f"{src}: no numeric data rows were found in the first {len(lines)} lines"
+                             + ("" if skip_rows is not None else "; give the number of lines before the header "
+                                                                 "row with --skip-rows N"))
+    head = [(i, s) for i, s in enumerate(lines[:first_data]) if s.strip()]
+    meta = _preamble_meta(head, sep, dec, src)
+    named = [i for i, s in head if not s.strip().startswith("#") and (skip_rows is None or i >= skip_rows)]
     if skip_rows is not None:
-        if skip_rows >= len(lines):
-            raise RecordingError(f"{src}: --skip-rows {skip_rows} skips the whole file ({len(lines)} lines)")
-        header_line = skip_rows
-    else:
-        named = [i for i, s in head if not s.strip().startswith("#")]
-        if not named or not _is_numeric(_split(data_line, sep), dec):
-            raise RecordingError(f"{src}: no header row followed by numeric rows was found in the first "
-                                 f"{len(lines)} lines; give the number of lines before the header with --skip-rows N")
-        header_line = named[-1]
-    columns = _split(lines[header_line].lstrip("#"), sep)
-    return CsvShape(header_line, columns, sep, dec, meta)
+        if skip_rows >= len(lines) or not named:
+            raise RecordingError(f"{src}: --skip-rows {skip_rows} leaves no header row before the data")
+        named = named[:2]
+    if not named:
+        raise RecordingError(f"{src}: no header row before the first numeric row (line {first_data + 1}); name "
+                             f"the columns in a header row, or give --skip-rows N")
+    units = None
+    header_line = named[-1]
+    cells = _split(lines[header_line].lstrip("#"), sep)
+    if len(named) >= 2 and all(_UNIT_CELL.match(c) for c in cells):
+        prev = _split(lines[named[-2]].lstrip("#"), sep)
+        if len(prev) == len(cells):
+            units, header_line, cells = cells, named[-2], prev
+    return CsvShape(header_line, first_data, cells, units, sep, dec, encoding, meta)
 
 
-def csv_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any]) -> Layout:
-    """Probe columns of a CSV file: a free-text preamble skipped, a time column never a probe."""
-    shape = csv_shape(path, src, sel.skip_rows)
-    cols = shape.columns
+def _csv_columns(cols: list[str], sel: Selection, src: str) -> tuple[int | None, list[int]]:
+    """The time column's index (named, or found by its name) and the probe columns' indices."""
     listing = ", ".join(repr(c) for c in cols)
-    t_idx: int | None = None
     if sel.time_column is not None:
         t_idx = _index_or_name(sel.time_column, cols)
         if t_idx is None:
@@ -470,46 +498,75 @@ def csv_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any]) 
             probes.append(i)
     if not probes:
         raise RecordingError(f"{src}: no probe columns; the columns are {listing}; name them with --channels")
+    return t_idx, probes
+
+
+def _time_unit(shape: CsvShape, t_idx: int) -> float:
+    """Seconds per unit of the time column, from its name (``Time (ms)``) or the units row."""
+    m = _TIME_NAME.match(shape.columns[t_idx])
+    u = m.group("unit") if m and m.group("unit") else None
+    if u is None and shape.units:
+        u = shape.units[t_idx].strip("()[] ").lower().replace("seconds", "s").replace("second", "s")
+    return _UNIT.get((u or "s").lower().replace("µ", "u"), 1.0)
+
+
+def csv_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any]) -> Layout:
+    """Probe columns of a CSV file: a free-text preamble skipped, a time column never a probe.
+
+    fs comes from the flags, else the preamble, else the time column ((n - 1) / (t_last - t_first),
+    to 9 significant digits); the time column is then checked against it (a gap is an error).
+    """
+    from granchute.recording._core import rate_from_period, sampling_rate_from
+
+    shape = csv_shape(path, src, sel.skip_rows)
+    cols = shape.columns
+    t_idx, probes = _csv_columns(cols, sel, src)
     use = ([t_idx] if t_idx is not None else []) + probes
     meta = dict(shape.meta)
-    skip = shape.header_line + 1
+    skip = shape.data_start
+    n = _count_rows(path, skip)
     unit = 1.0
-    m = _TIME_NAME.match(cols[t_idx]) if t_idx is not None else None
-    if m and m.group("unit"):
-        unit = _UNIT[m.group("unit").lower().replace("µ", "u")]
-    names = tuple(cols[i] for i in probes)
+    if t_idx is not None:
+        unit = _time_unit(shape, t_idx)
+        t_first, t_last = _first_last_time(path, src, shape, skip, t_idx)
+        meta.setdefault("t0_s", t_first * unit)
+        if overrides.get("fs_hz") is None and sampling_rate_from(meta) is None and n >= 2 and t_last > t_first:
+            meta["fs"] = rate_from_period((t_last - t_first) * unit / (n - 1))
+    fs = overrides.get("fs_hz") or sampling_rate_from(meta)
+    t0 = float(meta.get("t0_s", 0.0))
 
-    def frames(chunk: int | None) -> Iterator[NDArray[np.float64]]:
-        return _frames(path, src, shape, skip, use, chunk=chunk)
-
-    def split(values: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, NDArray[np.float64]]:
+    def split(values: NDArray[np.float64], start: int) -> NDArray[np.float64]:
         if not np.all(np.isfinite(values)):
             r, c = (int(v) for v in np.argwhere(~np.isfinite(values))[0])
-            raise RecordingError(f"{src}: data row {r} (from 0), column {cols[use[c]]!r} is empty or not finite; "
-                                 f"re-export the channel without gaps")
+            raise RecordingError(f"{src}: data row {start + r} (from 0), column {cols[use[c]]!r} is empty or not "
+                                 f"finite; re-export the channel without gaps")
         if t_idx is None:
-            return None, values.T
-        return values[:, 0] * unit, values[:, 1:].T
-
-    n = _count_rows(path, skip)
-    if t_idx is not None and overrides.get("fs_hz") is None and meta.get("fs_hz") is None:
-        t_first, t_last = _first_last_time(path, src, shape, skip, t_idx)
-        if n >= 2 and t_last > t_first:
-            from granchute.recording._core import rate_from_period
-
-            meta.setdefault("fs", rate_from_period((t_last - t_first) * unit / (n - 1)))
-            meta.setdefault("t0_s", t_first * unit)
+            return values.T
+        if fs:
+            _check_times(values[:, 0] * unit, start, float(fs), t0, src=src, name=cols[t_idx])
+        return values[:, 1:].T
 
     def read() -> NDArray[Any]:
-        values = next(iter(frames(None)))
-        _t, probes_block = split(values)
-        return np.ascontiguousarray(probes_block)
+        return np.ascontiguousarray(split(next(iter(_frames(path, src, shape, skip, use, chunk=None))), 0))
 
     def chunks(m: int) -> Iterator[NDArray[Any]]:
-        for values in frames(m):
-            yield np.ascontiguousarray(split(values)[1])
+        start = 0
+        for values in _frames(path, src, shape, skip, use, chunk=m):
+            yield np.ascontiguousarray(split(values, start))
+            start += values.shape[0]
 
-    return Layout(meta, len(probes), n, np.dtype(np.float64), read, chunks, names)
+    return Layout(meta, len(probes), n, np.dtype(np.float64), read, chunks, tuple(cols[i] for i in probes))
+
+
+def _check_times(t: NDArray[np.float64], start: int, fs: float, t0: float, *, src: str, name: str) -> None:
+    """A time column off t0 + i/fs by more than a quarter period (a gap, or another rate) is an error."""
+    expect = t0 + (start + np.arange(t.size)) / fs
+    bad = np.abs(t - expect) > 0.25 / fs + 1e-9 * np.abs(expect)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise RecordingError(f"{src}: data row {start + i}: {name} = {t[i]!r} s but t0 + row/fs = {expect[i]!r} s "
+                             f"at fs = {fs:g} Hz: a gap in the record, or another rate; give the right --fs-hz or "
+                             f"export the record without gaps")
 
 
 def _frames(path: Path, src: str, shape: CsvShape, skip: int, use: list[int], *,
@@ -521,7 +578,7 @@ def _frames(path: Path, src: str, shape: CsvShape, skip: int, use: list[int], *,
     try:
         reader = pd.read_csv(path, skiprows=skip, header=None, usecols=use, sep=shape.sep, decimal=shape.decimal,
                              dtype=np.float64, engine="c", chunksize=chunk, skip_blank_lines=True,
-                             encoding="utf-8", na_filter=True, keep_default_na=False, na_values=[""],
+                             encoding=shape.encoding, na_filter=True, keep_default_na=False, na_values=[""],
                              index_col=False)
         if chunk is None:
             yield np.asarray(reader, dtype=np.float64)[:, back]
@@ -554,7 +611,7 @@ def _count_rows(path: Path, skip: int) -> int:
 def _first_last_time(path: Path, src: str, shape: CsvShape, skip: int, t_idx: int) -> tuple[float, float]:
     """The first and last values of the time column (the last read from the file's tail)."""
     def value(line: bytes) -> float:
-        cell = _split(line.decode("utf-8", "replace"), shape.sep)[t_idx]
+        cell = _split(line.decode(shape.encoding, "replace"), shape.sep)[t_idx]
         return float(cell.replace(shape.decimal, ".") if shape.decimal != "." else cell)
 
     with open(path, "rb") as fh:

@@ -223,7 +223,7 @@ def _native(path: Path, suffix: str, sel: Selection, src: str) -> bool:
         with open(path, encoding="utf-8-sig") as fh:
             first = next((i for i, line in enumerate(fh) if line.strip() and not line.lstrip().startswith("#")), -1)
         cols = shape.columns
-        return (shape.header_line == first and shape.sep == "," and shape.decimal == "."
+        return (shape.header_line == first and shape.units is None and shape.sep == "," and shape.decimal == "."
                 and not any(_TIME_NAME.match(c) for c in (cols[1:] if cols[:1] == ["t_s"] else cols)))
     if suffix == ".mat":
         return _mat_native(path, src)
