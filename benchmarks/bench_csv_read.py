@@ -5,7 +5,9 @@ written once into a temporary folder (``--keep DIR`` keeps it and reuses it). Th
 alternating and best of ``--rounds``:
 
 (a) :func:`granchute.recording.read_mapped` with only ``probe_x_m`` given: the preamble is skipped,
-    the header row and the time column found, fs taken from the time column, the samples checked;
+    the header row and the time column found, fs taken from the time column and checked against
+    it, the samples checked (a whole read parses with pandas' pyarrow engine when pyarrow is
+    installed, else its C engine; chunked reads use the C engine);
 (b) ``pandas.read_csv(path, skiprows=..., engine="pyarrow")`` and ``to_numpy()``: parsing alone,
     told where the header is.
 
@@ -73,7 +75,7 @@ def main() -> None:
     assert rec.fs_hz == 1e5, rec.fs_hz
     np.testing.assert_allclose(rec.intensity, arr[:, 1:].T, rtol=1e-15)
     print(f"rows: {args.rows:,}, 3 columns (time + 2 probes), best of {args.rounds}")
-    print(f"(a) granchute read_mapped (C engine):      {best_g:7.3f} s  ({args.rows / best_g / 1e6:.2f} M rows/s)")
+    print(f"(a) granchute read_mapped:                 {best_g:7.3f} s  ({args.rows / best_g / 1e6:.2f} M rows/s)")
     print(f"(b) pandas.read_csv(engine='pyarrow'):      {best_p:7.3f} s  ({args.rows / best_p / 1e6:.2f} M rows/s)")
     print(f"ratio (a)/(b): {best_g / best_p:.2f}  (goal <= 1.5)")
 

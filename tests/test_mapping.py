@@ -433,3 +433,14 @@ def test_negative_lists_parse_as_values():
 
     args = build_parser().parse_args(["analyze", "x.tdms", "--adc-range-v", "-5,5", "--probe-x-m", "-0.1,0.2"])
     assert args.adc_range_v == [-5.0, 5.0] and args.probe_x_m == [-0.1, 0.2]
+
+
+def test_csv_channels_in_any_order_whole_and_chunked(tmp_path, volts):
+    pytest.importorskip("pandas")
+    path = _write_scope_csv(tmp_path / "scope.csv", volts)
+    m = InputMapping(channels=("Channel C", "Channel A", "2"), probe_x_m=(0.0, 0.1, 0.2))
+    np.testing.assert_array_equal(read_mapped(path, m).intensity, volts[[2, 0, 1]])
+    from granchute.recording import open_mapped
+
+    _hdr, blocks = open_mapped(path, m, chunk_samples=30_000)
+    np.testing.assert_array_equal(np.concatenate([b for _, b in blocks], axis=1), volts[[2, 0, 1]])

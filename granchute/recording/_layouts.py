@@ -495,6 +495,8 @@ def _csv_columns(cols: list[str], sel: Selection, src: str) -> tuple[int | None,
             if i == t_idx:
                 raise RecordingError(f"{src}: column {cols[i]!r} is the time column, never a probe; drop it from "
                                      f"--channels")
+            if i in probes:
+                raise RecordingError(f"{src}: column {cols[i]!r} is given twice in --channels; name each probe once")
             probes.append(i)
     if not probes:
         raise RecordingError(f"{src}: no probe columns; the columns are {listing}; name them with --channels")
@@ -510,13 +512,15 @@ def _time_unit(shape: CsvShape, t_idx: int) -> float:
     return _UNIT.get((u or "s").lower().replace("µ", "u"), 1.0)
 
 
-def csv_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any]) -> Layout:
+def csv_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any], *, whole: bool = False) -> Layout:
     """Probe columns of a CSV file: a free-text preamble skipped, a time column never a probe.
 
     fs comes from the flags, else the preamble, else the time column ((n - 1) / (t_last - t_first),
     to 9 significant digits); the time column is then checked against it (a gap is an error).
+    With ``whole``, the file is to be read at once: the rows are not counted beforehand
+    (``n_samples`` is 0), and ``read()`` completes ``meta`` from the time column.
     """
-    from granchute.recording._core import rate_from_period, sampling_rate_from
+    from granchute.recording._core import sampling_rate_from
 
     shape = csv_shape(path, src, sel.skip_rows)
     cols = shape.columns
@@ -524,16 +528,12 @@ def csv_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any]) 
     use = ([t_idx] if t_idx is not None else []) + probes
     meta = dict(shape.meta)
     skip = shape.data_start
-    n = _count_rows(path, skip)
-    unit = 1.0
-    if t_idx is not None:
-        unit = _time_unit(shape, t_idx)
+    n = 0 if whole else _count_rows(path, skip)
+    unit = 1.0 if t_idx is None else _time_unit(shape, t_idx)
+    rate_given = overrides.get("fs_hz") is not None or sampling_rate_from(meta) is not None
+    if t_idx is not None and not whole:
         t_first, t_last = _first_last_time(path, src, shape, skip, t_idx)
-        meta.setdefault("t0_s", t_first * unit)
-        if overrides.get("fs_hz") is None and sampling_rate_from(meta) is None and n >= 2 and t_last > t_first:
-            meta["fs"] = rate_from_period((t_last - t_first) * unit / (n - 1))
-    fs = overrides.get("fs_hz") or sampling_rate_from(meta)
-    t0 = float(meta.get("t0_s", 0.0))
+        _time_metadata(meta, t_first * unit, t_last * unit, n, rate_given)
 
     def split(values: NDArray[np.float64], start: int) -> NDArray[np.float64]:
         if not np.all(np.isfinite(values)):
@@ -542,12 +542,17 @@ def csv_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any]) 
                                  f"finite; re-export the channel without gaps")
         if t_idx is None:
             return values.T
+        fs = overrides.get("fs_hz") or sampling_rate_from(meta)
         if fs:
-            _check_times(values[:, 0] * unit, start, float(fs), t0, src=src, name=cols[t_idx])
+            _check_times(values[:, 0] * unit, start, float(fs), float(meta.get("t0_s", 0.0)), src=src,
+                         name=cols[t_idx])
         return values[:, 1:].T
 
     def read() -> NDArray[Any]:
-        return np.ascontiguousarray(split(next(iter(_frames(path, src, shape, skip, use, chunk=None))), 0))
+        values = next(iter(_frames(path, src, shape, skip, use, chunk=None)))
+        if t_idx is not None and whole and values.shape[0]:
+            _time_metadata(meta, values[0, 0] * unit, values[-1, 0] * unit, values.shape[0], rate_given)
+        return np.ascontiguousarray(split(values, 0))
 
     def chunks(m: int) -> Iterator[NDArray[Any]]:
         start = 0
@@ -556,6 +561,15 @@ def csv_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any]) 
             start += values.shape[0]
 
     return Layout(meta, len(probes), n, np.dtype(np.float64), read, chunks, tuple(cols[i] for i in probes))
+
+
+def _time_metadata(meta: dict[str, Any], t_first: float, t_last: float, n: int, rate_given: bool) -> None:
+    """t0 [s] from the first time; fs [Hz] from the span when no rate is given."""
+    from granchute.recording._core import rate_from_period
+
+    meta.setdefault("t0_s", float(t_first))
+    if not rate_given and n >= 2 and t_last > t_first:
+        meta["fs"] = rate_from_period((float(t_last) - float(t_first)) / (n - 1))
 
 
 def _check_times(t: NDArray[np.float64], start: int, fs: float, t0: float, *, src: str, name: str) -> None:
@@ -574,21 +588,38 @@ def _frames(path: Path, src: str, shape: CsvShape, skip: int, use: list[int], *,
     import pandas as pd
 
     order = sorted(range(len(use)), key=lambda k: use[k])
-    back = np.argsort(order)  # pandas returns usecols in file order
+    back = np.argsort(order)  # the columns are read in file order, then put in the order of `use`
+    use = sorted(use)
+
+    def reorder(a: NDArray[np.float64]) -> NDArray[np.float64]:
+        return a if np.array_equal(back, np.arange(back.size)) else a[:, back]
+
     try:
+        if chunk is None and shape.decimal == "." and shape.encoding == "utf-8-sig" and _has_pyarrow():
+            # a whole read: pandas' pyarrow engine parses on every core
+            frame = pd.read_csv(path, skiprows=skip, header=None, usecols=use, sep=shape.sep, dtype=np.float64,
+                                engine="pyarrow", na_values=[""], keep_default_na=False)
+            yield reorder(np.asarray(frame, dtype=np.float64))
+            return
         reader = pd.read_csv(path, skiprows=skip, header=None, usecols=use, sep=shape.sep, decimal=shape.decimal,
                              dtype=np.float64, engine="c", chunksize=chunk, skip_blank_lines=True,
                              encoding=shape.encoding, na_filter=True, keep_default_na=False, na_values=[""],
                              index_col=False)
         if chunk is None:
-            yield np.asarray(reader, dtype=np.float64)[:, back]
+            yield reorder(np.asarray(reader, dtype=np.float64))
             return
         for df in reader:
-            yield np.asarray(df, dtype=np.float64)[:, back]
+            yield reorder(np.asarray(df, dtype=np.float64))
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise RecordingError(f"{src}: unreadable CSV data after line {skip} ({exc}); check that every row "
                              f"holds {len(shape.columns)} numbers separated by {shape.sep!r}, or give --skip-rows") \
             from exc
+
+
+def _has_pyarrow() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("pyarrow") is not None
 
 
 def _count_rows(path: Path, skip: int) -> int:

@@ -265,7 +265,7 @@ def _has_dataset(path: Path, name: str) -> bool:
 
 
 def _plan(path: str | Path, flags: InputMapping, profile: InputMapping | None, *,
-          with_dark_file: bool = True) -> _Plan:
+          with_dark_file: bool = True, whole: bool = False) -> _Plan:
     from granchute.recording import FORMATS
 
     profile = profile or _EMPTY
@@ -283,7 +283,7 @@ def _plan(path: str | Path, flags: InputMapping, profile: InputMapping | None, *
         if suffix == ".tdms":
             layout = tdms_layout(p, src, sel, both)
         elif suffix == ".csv":
-            layout = csv_layout(p, src, sel, both)
+            layout = csv_layout(p, src, sel, both, whole=whole)
         elif suffix == ".mat":
             layout = mat_layout(p, src, sel)
         elif sel.variable is None and sel.channels is None:
@@ -380,10 +380,11 @@ def read_mapped(path: str | Path, flags: InputMapping = _EMPTY, profile: InputMa
     """
     from granchute.recording import read_recording
 
-    plan = _plan(path, flags, profile)
+    plan = _plan(path, flags, profile, whole=True)
     if plan.layout is None:
         return read_recording(plan.path, **plan.overrides)
-    data = {**plan.layout.meta, "intensity": plan.layout.read()}
+    intensity = plan.layout.read()  # first: a whole CSV read completes the metadata from its time column
+    data = {**plan.layout.meta, "intensity": intensity}
     return recording_from_arrays(data, plan.src, plan.overrides)
 
 
