@@ -6,15 +6,15 @@ forcing nozzle) and optional metadata named as in the Recording contract (docs/f
 
 Formats, registered by file suffix in :data:`READERS` and :data:`WRITERS` (and :data:`FORMATS`):
 
-====================  =========================================================  ==============
-suffix                layout                                                     needs
-====================  =========================================================  ==============
+====================  ==========================================================  ============
+suffix                layout                                                      needs
+====================  ==========================================================  ============
 ``.npz`` (canonical)  arrays named as the contract; read with allow_pickle=False  numpy
-``.csv``              ``# key = value`` header, a header row, one column/probe   pandas
+``.csv``              ``# key = value`` header, a header row, one column/probe    pandas
 ``.tdms``             one group, one channel per probe, ``wf_increment`` = 1/fs   npTDMS (io)
-``.mat``              the contract's variable names; v5 (scipy) or v7.3 (h5py)   scipy / h5py
-``.h5``, ``.hdf5``    dataset ``intensity``, the other names as its attributes   h5py (io)
-====================  =========================================================  ==============
+``.mat``              the contract's variable names; v5 (scipy) or v7.3 (h5py)    scipy / h5py
+``.h5``, ``.hdf5``    dataset ``intensity``, the other names as its attributes    h5py (io)
+====================  ==========================================================  ============
 
 **A lab's own files.** :func:`read_mapped`, :func:`mapped_header` and :func:`iter_mapped_chunks`
 read DAQ layouts (LabVIEW TDMS channels, a MAT ``data`` matrix, oscilloscope CSV, HDF5 datasets)
