@@ -574,11 +574,18 @@ def _time_metadata(meta: dict[str, Any], t_first: float, t_last: float, n: int, 
 
 def _check_times(t: NDArray[np.float64], start: int, fs: float, t0: float, *, src: str, name: str) -> None:
     """A time column off t0 + i/fs by more than a quarter period (a gap, or another rate) is an error."""
-    expect = t0 + (start + np.arange(t.size)) / fs
-    bad = np.abs(t - expect) > 0.25 / fs + 1e-9 * np.abs(expect)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise RecordingError(f"{src}: data row {start + i}: {name} = {t[i]!r} s but t0 + row/fs = {expect[i]!r} s "
+    if t.size == 0:
+        return
+    err = np.arange(start, start + t.size, dtype=np.float64)  # one buffer: expected times, then |t - expected|
+    err /= fs
+    err += t0
+    np.subtract(t, err, out=err)
+    np.abs(err, out=err)
+    tol = 0.25 / fs + 1e-9 * max(abs(float(t[0])), abs(float(t[-1])))
+    if float(err.max()) > tol:
+        i = int(np.argmax(err > tol))
+        expect = t0 + (start + i) / fs
+        raise RecordingError(f"{src}: data row {start + i}: {name} = {t[i]!r} s but t0 + row/fs = {expect!r} s "
                              f"at fs = {fs:g} Hz: a gap in the record, or another rate; give the right --fs-hz or "
                              f"export the record without gaps")
 
