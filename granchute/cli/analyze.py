@@ -7,15 +7,18 @@ never the simulator).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from granchute.cli._common import Command, float_list, print_json
+from granchute.cli._common import Command, add_input_arguments, input_mapping, print_json
 
 if TYPE_CHECKING:  # pragma: no cover - the library is imported when the command runs
+    from granchute.calibration import CalibrationSet
     from granchute.dispersion import DispersionTable
+    from granchute.recording import InputMapping
 
 __all__ = ["COMMAND", "PROBE_SEPARATOR", "add_arguments", "csv_columns", "run"]
 
@@ -41,33 +44,21 @@ def _block(text: str) -> int | str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of ``granchute analyze`` (docs/cli.md)."""
     p.add_argument("recordings", nargs="+", metavar="RECORDING", help="recording files (.npz, .csv, .tdms, .mat, .h5)")
-    p.add_argument("--la-mm", type=float, help="attenuation length L_a [mm] (else from the file or its material)")
-    p.add_argument("--forcing-hz", type=float, help="forcing frequency [Hz] (else from the file, else estimated)")
     p.add_argument("--harmonics", type=_positive_int, default=10, metavar="K", help="harmonics to extract (default 10)")
-    p.add_argument("--probe-x-m", type=float_list, metavar="X1,X2,...", help="probe positions [m]")
-    p.add_argument("--dark-counts", type=float_list, metavar="D[,D2,...]", help="dark level, one or one per probe")
-    p.add_argument("--fs-hz", type=float, help="sampling rate [Hz] (for files without one)")
     p.add_argument("--speed-guess-m-s", type=float, help="phase-velocity guess for the cycle count [m/s]")
     p.add_argument("--method", choices=("lsq", "fft"), default="lsq", help="harmonic extraction (default lsq)")
     p.add_argument("--block", type=_block, default="auto", help="counts averaged before the log (default auto)")
-    p.add_argument("--calibration", metavar="CALIBRATION.toml", help="L_a and I0 per probe from granchute calibrate")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.add_argument("-o", "--output", metavar="TABLE.csv", help="write the dispersion table as CSV (atomically)")
+    add_input_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Analyse every recording and print (or write) the results; returns the exit status."""
-    from granchute.dispersion import analyze_file
-
-    dark: Any = None
-    if args.dark_counts:
-        dark = args.dark_counts[0] if len(args.dark_counts) == 1 else args.dark_counts
-    overrides = {"la_m": None if args.la_mm is None else args.la_mm * 1e-3, "forcing_hz": args.forcing_hz,
-                 "probe_x_m": args.probe_x_m, "dark_counts": dark, "fs_hz": args.fs_hz}
-    probes_of = _apply_calibration(args, overrides)
-    tables = [analyze_file(path, harmonics=args.harmonics, method=args.method,
-                           speed_guess_m_s=args.speed_guess_m_s, block=args.block, **overrides)
-              for path in args.recordings]
+    flags, profile = input_mapping(args)
+    flags, calibration = _calibration(flags, profile)
+    tables = [_analyze_one(path, flags, profile, args) for path in args.recordings]
+    probes_of = _probes_with_thickness(calibration, flags, profile)
     rows = [r for t in tables for r in t.to_dict()]
     warns = [w for t in tables for w in t.warnings]
     recs = [_recording_info(t) for t in tables]
@@ -84,34 +75,51 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _apply_calibration(args: argparse.Namespace,
-                       overrides: dict[str, Any]) -> Callable[[DispersionTable], list[dict[str, Any]]]:
-    """Apply ``--calibration``: L_a from it (unless ``--la-mm``), and the probes' entries with their mean thickness.
-
-    Returns the function giving a table's ``probes`` entries: with a calibration, each gains
-    ``mean_thickness_m`` and ``mean_thickness_err_m``, from the recording's mean light and that
-    probe's (I0, L_a) (docs/signal.md, "Calibrating L_a").
-    """
-    path = getattr(args, "calibration", None)
+def _calibration(flags: InputMapping, profile: InputMapping | None) -> tuple[InputMapping, CalibrationSet | None]:
+    """The calibration of ``--calibration`` (or the profile's), and L_a from it unless ``--la-mm`` gave one."""
+    path = flags.calibration or (profile.calibration if profile is not None else None)
     if path is None:
-        return lambda t: t.probes()
-    from granchute.calibration import CalibrationError, load_calibration, mean_light_of_file
+        return flags, None
+    from granchute.calibration import load_calibration
 
     cal = load_calibration(path)
-    if args.la_mm is None:
-        overrides["la_m"] = cal.la_m
+    return (dataclasses.replace(flags, la_m=cal.la_m) if flags.la_m is None else flags), cal
+
+
+def _probes_with_thickness(cal: CalibrationSet | None, flags: InputMapping,
+                           profile: InputMapping | None) -> Callable[[DispersionTable], list[dict[str, Any]]]:
+    """A table's ``probes`` entries; with a calibration, each gains ``mean_thickness_m`` and
+    ``mean_thickness_err_m``, from the recording's mean light and that probe's (I0, L_a)
+    (docs/signal.md, "Calibrating L_a")."""
+    if cal is None:
+        return lambda t: t.probes()
+    from granchute.calibration import CalibrationError, mean_light_of_file
 
     def probes_of(t: DispersionTable) -> list[dict[str, Any]]:
         entries = t.probes()
         if len(entries) != cal.n_probes:
-            raise CalibrationError(f"{path} calibrates {cal.n_probes} probes but {t.recording} has {len(entries)}; "
-                                   f"use the calibration of this bench, or select its probes with --channels")
-        mean, err, _ = mean_light_of_file(str(t.recording), **{k: v for k, v in overrides.items() if k != "la_m"})
+            raise CalibrationError(f"the calibration calibrates {cal.n_probes} probes but {t.recording} has "
+                                   f"{len(entries)}; use the calibration of this bench, or select its probes "
+                                   f"with --channels")
+        mean, err, _ = mean_light_of_file(str(t.recording), flags=flags, profile=profile)
         for p, entry in enumerate(entries):
             entry["mean_thickness_m"], entry["mean_thickness_err_m"] = cal.mean_thickness_m(p, mean[p], err[p])
         return entries
 
     return probes_of
+
+
+def _analyze_one(path: str, flags: Any, profile: Any, args: argparse.Namespace) -> DispersionTable:
+    """One recording read through the input mapping, chunk by chunk, through the signal chain."""
+    from granchute.dispersion import analyze_recording
+    from granchute.recording import open_mapped
+
+    chunk_samples = 1 << 20
+    header, chunks = open_mapped(path, flags, profile, chunk_samples=chunk_samples)
+    meta = header.meta.with_overrides(source=str(path))
+    return analyze_recording(meta, chunks=(blk for _, blk in chunks), chunk_samples=chunk_samples,
+                             harmonics=args.harmonics, method=args.method, speed_guess_m_s=args.speed_guess_m_s,
+                             block=args.block)
 
 
 def _recording_info(t: DispersionTable) -> dict[str, Any]:

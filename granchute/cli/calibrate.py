@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
-from granchute.cli import _common
-from granchute.cli._common import Command, UsageError, float_list, print_json
+from granchute.cli._common import Command, UsageError, add_input_arguments, float_list, input_mapping, print_json
 
 __all__ = ["COMMAND", "add_arguments", "run"]
 
@@ -29,21 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", required=True, metavar="CALIBRATION.toml", help="calibration file to write")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("--json", action="store_true", help="print the calibration as one JSON document")
-    add_inputs = getattr(_common, "add_input_arguments", None)
-    if add_inputs is not None:
-        add_inputs(p)
-    else:  # the shared input group is not there: only the dark level
-        p.add_argument("--dark-counts", type=float_list, metavar="D[,D2,...]",
-                       help="dark level in the file's unit, one or one per probe")
-
-
-def _mapping(args: argparse.Namespace) -> tuple[Any, Any, Any]:
-    """(flags, profile, dark): the shared input mapping when there is one, else the dark level alone."""
-    input_mapping = getattr(_common, "input_mapping", None)
-    if input_mapping is not None:
-        flags, profile = input_mapping(args)
-        return flags, profile, getattr(flags, "dark", None)
-    return None, None, args.dark_counts
+    add_input_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,7 +37,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if out.exists() and not args.force:
         raise FileExistsError(f"{out} exists; give --force to overwrite it, or another -o")
-    flags, profile, dark = _mapping(args)
+    flags, profile = input_mapping(args)
+    dark = flags.dark
     is_table = len(args.inputs) == 1 and Path(args.inputs[0]).suffix.lower() in _TABLE_SUFFIXES \
         and args.thickness_mm is None
     if is_table:
@@ -63,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{len(args.inputs)} recordings: give --thickness-mm H1,H2,... (one per recording), "
                              f"or a single table TABLE.csv with an h_mm column")
         cal = calibrate_from_recordings(args.inputs, [h * 1e-3 for h in args.thickness_mm], flags=flags,
-                                        profile=profile, dark=None if flags is not None else dark)
+                                        profile=profile)
     cal.write_toml(out)
     if args.json:
         print_json(cal.to_dict())
