@@ -357,8 +357,10 @@ def _no_zero_error(doc: dict):
 
 
 def _fraction_in(text: str) -> list[float]:
+    """The fractions a warning states: 0.30, 30%, or "31788 of 106000"."""
     numbers = [float(m) for m in re.findall(r"\d+(?:\.\d+)?", text)]
-    return [v / 100 if "%" in text and v > 1 else v for v in numbers]
+    ratios = [float(a) / float(b) for a, b in re.findall(r"(\d+) of (\d+)", text) if float(b) > 0]
+    return [v / 100 if "%" in text and v > 1 else v for v in numbers] + ratios
 
 
 @pytest.mark.parametrize("with_range", [True, False], ids=["adc-range", "flat-top"])
