@@ -199,8 +199,8 @@ def test_toml_round_trip_and_validation(tmp_path):
     import tomllib
 
     doc = tomllib.loads(path.read_text())
-    assert set(doc) == {"granchute_version", "unit", "la_m", "la_err_m", "probe"}
-    assert set(doc["probe"][0]) == {"i0", "i0_err", "la_m", "la_err_m", "chi2", "dof", "cov"}
+    assert set(doc) == {"granchute_version", "unit", "la_m", "la_err_m", "probes"}
+    assert set(doc["probes"][0]) == {"i0", "i0_err", "la_m", "la_err_m", "chi2", "dof", "cov"}
     (tmp_path / "bad.toml").write_text(path.read_text().replace("la_err_m = ", "la_err_m = -", 1))
     with pytest.raises(CalibrationError, match="la_err_m=-"):
         load_calibration(tmp_path / "bad.toml")

@@ -27,7 +27,7 @@ def test_table_round_trip(tmp_path, capsys):
     assert status == 0
     doc = json.loads(out)
     assert load_calibration(tmp_path / "cal.toml").to_dict() == doc
-    assert abs(doc["la_m"] / LA_TRUE - 1) < 0.01 and len(doc["probe"]) == 2 and doc["unit"] == "V"
+    assert abs(doc["la_m"] / LA_TRUE - 1) < 0.01 and len(doc["probes"]) == 2 and doc["unit"] == "V"
     # an existing output is kept unless --force
     status, _, err = _run(capsys, "calibrate", str(table), "-o", str(tmp_path / "cal.toml"))
     assert status == 1 and "--force" in err and len(err.strip().splitlines()) == 1

@@ -324,7 +324,7 @@ def test_dark_from_a_lamp_off_file_recovers_sigma(tmp_path, capsys):
     doc = _analyze(capsys, path, "--variable", "data", "--probe-x-m", _xflag(FAR), "--dark-file", dark)
     (fit,) = [e for e in _entries(doc) if e["probe_indices"] == [0, 1]]
     assert abs(fit["sigma_per_m"] - rec["truth"]["sigma_per_m"][0]) <= 2 * fit["sigma_err_per_m"]
-    assert not any("dark" in w.lower() for w in doc["warnings"])
+    assert not any("dark" in w.replace(str(tmp_path), "").lower() for w in doc["warnings"])
 
 
 def test_dark_given_in_the_file_unit_matches_the_dark_file(tmp_path, capsys):
@@ -339,7 +339,7 @@ def test_no_dark_level_warns_about_the_dark_level(tmp_path, capsys):
     rec = _rec(50_000.0, **DARK_BENCH)
     path = write_mat_v5(tmp_path / "run.mat", rec)
     doc = _analyze(capsys, path, "--variable", "data", "--probe-x-m", _xflag(FAR))
-    dark_warnings = [w for w in doc["warnings"] if "dark" in w.lower()]
+    dark_warnings = [w for w in doc["warnings"] if "dark" in w.replace(str(tmp_path), "").lower()]
     assert len(dark_warnings) == 1, doc["warnings"]
     assert "σ" in dark_warnings[0] or "sigma" in dark_warnings[0].lower()
 
@@ -439,7 +439,7 @@ def test_calibrate_from_a_table_then_the_mean_thickness(tmp_path, capsys):
     gains, dark = (4.2, 3.6), 0.05
     table = calibration_table(np.array([1.0, 2.0, 3.0, 4.0, 5.0]) * 1e-3, i0=gains, dark=dark, seed=21)
     csv = tmp_path / "table.csv"
-    rows = ["h_mm,probe0,probe1"] + [f"{h * 1e3:.3f},{m[0]!r},{m[1]!r}" for h, m in zip(table["h_m"],
+    rows = ["h_mm,probe0,probe1"] + [f"{h * 1e3:.3f},{float(m[0])!r},{float(m[1])!r}" for h, m in zip(table["h_m"],
                                                                                       table["mean"], strict=True)]
     csv.write_text("\n".join(rows) + "\n")
     cal = tmp_path / "cal.toml"

@@ -64,7 +64,7 @@ class ProbeCalibration:
                    ((float(c[0, 0]), float(c[0, 1])), (float(c[1, 0]), float(c[1, 1]))))
 
     def to_dict(self) -> dict[str, Any]:
-        """The ``[[probe]]`` table of CALIBRATION.toml."""
+        """The ``[[probes]]`` table of CALIBRATION.toml."""
         return {"i0": self.i0, "i0_err": self.i0_err, "la_m": self.la_m, "la_err_m": self.la_err_m,
                 "chi2": self.chi2, "dof": self.dof, "cov": [list(row) for row in self.cov]}
 
@@ -114,7 +114,7 @@ class CalibrationSet:
         import granchute
 
         doc = {"granchute_version": granchute.__version__, "unit": self.unit, "la_m": self.la_m,
-               "la_err_m": self.la_err_m, "probe": [p.to_dict() for p in self.probes]}
+               "la_err_m": self.la_err_m, "probes": [p.to_dict() for p in self.probes]}
         return {k: v for k, v in doc.items() if v is not None}  # TOML has no null: the same document in both
 
     def write_toml(self, path: str | Path) -> Path:
@@ -195,10 +195,10 @@ def load_calibration(path: str | Path) -> CalibrationSet:
         raise CalibrationError(f"calibration file {path} does not exist; make it with `granchute calibrate`") from exc
     except (IsADirectoryError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise CalibrationError(f"{path} is not a calibration TOML ({' '.join(str(exc).split())})") from exc
-    if "granchute_version" not in doc or not isinstance(doc.get("probe"), list) or not doc["probe"]:
-        raise CalibrationError(f"{path}: not a granchute calibration (it needs granchute_version and [[probe]] "
+    if "granchute_version" not in doc or not isinstance(doc.get("probes"), list) or not doc["probes"]:
+        raise CalibrationError(f"{path}: not a granchute calibration (it needs granchute_version and [[probes]] "
                                f"tables); make it with `granchute calibrate`")
-    probes = tuple(_probe_from_dict(p, f"{path}: [[probe]] {k}") for k, p in enumerate(doc["probe"]))
+    probes = tuple(_probe_from_dict(p, f"{path}: [[probes]] {k}") for k, p in enumerate(doc["probes"]))
     unit = doc.get("unit")
     if unit is not None and not isinstance(unit, str):
         raise CalibrationError(f"{path}: unit={unit!r} must be a string such as 'counts' or 'V'")

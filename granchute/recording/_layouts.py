@@ -450,7 +450,9 @@ def csv_shape(path: Path, src: str, skip_rows: int | None) -> CsvShape:
     data_line = lines[first_data] if lines else ""
     sep, dec = _guess_sep(data_line)
     if not _is_numeric(_split(data_line, sep), dec):
-        raise RecordingError(f"{src}: no numeric data rows were found in the first {len(lines)} lines"
+        first = next((ln.strip() for ln in lines if ln.strip()), "")
+        holds = f" (it holds text rows such as {first[:80]!r})" if first else " (it is empty)"
+        raise RecordingError(f"{src}: no numeric data rows were found in the first {len(lines)} lines{holds}"
                              + ("" if skip_rows is not None else "; give the number of lines before the header "
                                                                  "row with --skip-rows N"))
     head = [(i, s) for i, s in enumerate(lines[:first_data]) if s.strip()]
