@@ -132,6 +132,16 @@ class FlatTopTracker:
         self.block = block
         self.top: list[_Side] = []
         self.bottom: list[_Side] = []
+        # Running state per side (top, bottom), as "higher is more extreme" values: the extreme so far,
+        # and the best candidate for the level next to it. A piece whose extreme lies below the extreme
+        # so far can never hold the channel's extreme (extremes only grow), and one whose extreme also
+        # lies below the best next-level candidate can never hold the next level (candidates only
+        # grow): such a piece needs one pass (its extreme), not the full bookkeeping. The decision of
+        # :meth:`finish` is the same as with every piece in full.
+        self._extreme = {True: np.full(n_probes, -np.inf), False: np.full(n_probes, -np.inf)}
+        self._candidate = {True: np.full(n_probes, -np.inf), False: np.full(n_probes, -np.inf)}
+        self._zeros = np.zeros(n_probes, dtype=np.int64)  # shared by the light pieces; never written
+        self._no_next = {True: np.full(n_probes, -np.inf), False: np.full(n_probes, np.inf)}
 
     def update(self, raw: NDArray[Any], bad: NDArray[np.bool_] | None) -> None:
         """Record one piece (n_probes, m) of counts, m a multiple of the block; ``bad`` = already masked."""
@@ -140,6 +150,12 @@ class FlatTopTracker:
 
     def _side(self, raw: NDArray[Any], bad: NDArray[np.bool_] | None, *, top: bool) -> _Side:
         P, m = raw.shape
+        sign = 1.0 if top else -1.0
+        ext, cand = self._extreme[top], self._candidate[top]
+        if bad is None:  # the common case: one reduction for every probe, and most pieces stop here
+            v_all = (raw.max(axis=1) if top else raw.min(axis=1)).astype(np.float64)
+            if np.all(sign * v_all < cand):
+                return _Side(v_all, self._zeros, self._no_next[top], self._zeros, self._zeros, None)
         val = np.empty(P)
         nval = np.zeros(P, dtype=np.int64)
         nxt = np.full(P, -np.inf if top else np.inf)
@@ -153,12 +169,22 @@ class FlatTopTracker:
                 continue
             v = row.max() if top else row.min()
             val[p] = float(v)
+            sv = sign * float(v)
+            if sv < ext[p]:  # not the channel's extreme: only a candidate for the next level
+                if sv >= cand[p]:
+                    nval[p] = int(np.count_nonzero(row == v))
+                    cand[p] = sv
+                continue
+            if sv > ext[p]:
+                cand[p] = max(cand[p], ext[p])
+                ext[p] = sv
             eq_good = row == v
             nval[p] = int(np.count_nonzero(eq_good))
             rest = row[~eq_good]
             if rest.size:
                 w = rest.max() if top else rest.min()
                 nxt[p], nnxt[p] = float(w), int(np.count_nonzero(rest == w))
+                cand[p] = max(cand[p], sign * float(w))
             eq = raw[p] == v
             if bad is not None:
                 eq &= ~bad[p]
