@@ -193,3 +193,39 @@ def test_no_flat_top_on_an_unclipped_noisy_or_quantised_channel():
     c = np.round(100 + 10000 * np.exp(-0.05 * np.cos(2 * np.pi * 5.0 * t)))
     d = signal.counts_to_dh(np.vstack([c, c]).astype(np.int16), 2000.0, dark_counts=100.0, block=1)
     assert d.mask is None and d.n_saturated.tolist() == [0, 0]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_flat_top_shortcut_decides_as_the_full_bookkeeping(seed):
+    """Pieces skipped by the streaming shortcut cannot change the flat-top decision.
+
+    Channels clipped only late in the record, clipped from the start, clipped at a level the noise
+    also reaches, or not clipped: the tracker gives the same corrections and flat tops as one whose
+    next-level candidates are forgotten before every piece (so that it books every piece in full).
+    """
+    from granchute.signal._clipping import FlatTopTracker
+
+    rng = np.random.default_rng(seed)
+    P, block, n_pieces, m = 3, 50, 24, 2000
+    start = rng.integers(0, n_pieces)
+    level = rng.choice([900, 1200, 5000])
+    pieces = []
+    for i in range(n_pieces):
+        x = rng.normal(0, 400, (P, m)) + 600 * np.sin(np.arange(m) * 2 * np.pi / 700 + i)[None, :]
+        if i >= start:
+            x[0] = np.minimum(x[0], level)  # probe 0 clipped from piece `start` on
+        x[2] = np.maximum(x[2], -level)  # probe 2 clipped from below throughout
+        pieces.append(np.round(x).astype(np.int16))
+    fast, full = FlatTopTracker(P, block), FlatTopTracker(P, block)
+    for raw in pieces:
+        fast.update(raw, None)
+        for side in (True, False):
+            full._candidate[side][:] = -np.inf
+        full.update(raw, None)
+    (c_fast, t_fast), (c_full, t_full) = fast.finish(n_pieces * m, None), full.finish(n_pieces * m, None)
+    assert t_fast == t_full and any(t.probe == 2 for t in t_full)  # the always-clipped probe is found
+    assert [c is None for c in c_fast] == [c is None for c in c_full]
+    for a, b in zip(c_fast, c_full, strict=True):
+        if a is not None and b is not None:
+            np.testing.assert_array_equal(a[0], b[0])
+            np.testing.assert_array_equal(a[1], b[1])
