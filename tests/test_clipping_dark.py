@@ -208,13 +208,13 @@ def test_flat_top_shortcut_decides_as_the_full_bookkeeping(seed):
     rng = np.random.default_rng(seed)
     P, block, n_pieces, m = 3, 50, 24, 2000
     start = rng.integers(0, n_pieces)
-    level = rng.choice([900, 1200, 5000])
+    level = rng.choice([1500, 1990, 5000])  # clips often, clips at the crest only, never clips
     pieces = []
     for i in range(n_pieces):
-        x = rng.normal(0, 400, (P, m)) + 600 * np.sin(np.arange(m) * 2 * np.pi / 700 + i)[None, :]
+        x = rng.normal(0, 5, (P, m)) + 2000 * np.sin(np.arange(m) * 2 * np.pi / 700 + i)[None, :]
         if i >= start:
             x[0] = np.minimum(x[0], level)  # probe 0 clipped from piece `start` on
-        x[2] = np.maximum(x[2], -level)  # probe 2 clipped from below throughout
+        x[2] = np.maximum(x[2], -1500)  # probe 2 clipped from below throughout
         pieces.append(np.round(x).astype(np.int16))
     fast, full = FlatTopTracker(P, block), FlatTopTracker(P, block)
     for raw in pieces:
