@@ -7,11 +7,16 @@ alternating and best of ``--rounds``:
 (a) :func:`granchute.recording.read_mapped` with only ``probe_x_m`` given: the preamble is skipped,
     the header row and the time column found, fs taken from the time column and checked against
     it, the samples checked (a whole read parses with pandas' pyarrow engine when pyarrow is
-    installed, else its C engine; chunked reads use the C engine);
+    installed, else its C engine);
+(c) :func:`granchute.recording.open_mapped` and its blocks of ``--chunk`` samples, as
+    ``granchute analyze`` reads (rows counted, first and last times read, then pyarrow's
+    streaming reader when installed, else pandas' C engine in chunks);
 (b) ``pandas.read_csv(path, skiprows=..., engine="pyarrow")`` and ``to_numpy()``: parsing alone,
     told where the header is.
 
-It prints both times, the ratio (a)/(b) (goal: within 1.5×) and the rate in rows per second.
+It prints the three times, the ratios (a)/(b) and (c)/(b) (goal: within 1.5×), the rates in rows
+per second, and the peak traced memory (tracemalloc: numpy's and pyarrow's buffers) of one
+chunked pass against the file size.
 
 Run: ``nice python benchmarks/bench_csv_read.py`` (about a minute on 2 shared cores, most of it
 writing the file).
@@ -22,6 +27,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -49,11 +55,12 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=6_000_000)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--keep", metavar="DIR", help="keep the CSV in DIR and reuse it")
+    ap.add_argument("--chunk", type=int, default=1 << 20, help="samples per block of the chunked read")
     args = ap.parse_args()
 
     import pandas as pd
 
-    from granchute.recording import InputMapping, read_mapped
+    from granchute.recording import InputMapping, open_mapped, read_mapped
 
     folder = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_csv_"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -63,22 +70,47 @@ def main() -> None:
         make_csv(path, args.rows)
         print(f"wrote {path} ({path.stat().st_size / 2**20:.0f} MiB) in {time.perf_counter() - t0:.1f} s")
     mapping = InputMapping(probe_x_m=(0.1, 0.3))
-    best_g = best_p = float("inf")
+
+    def chunked() -> tuple[int, float]:
+        header, blocks = open_mapped(path, mapping, chunk_samples=args.chunk)
+        total, n = 0.0, 0
+        for _start, block in blocks:
+            total += float(block[0].sum())
+            n += block.shape[1]
+        assert header.fs_hz == 1e5 and n == header.n_samples == args.rows, (header.fs_hz, n)
+        return n, total
+
+    best_g = best_c = best_p = float("inf")
     for _ in range(args.rounds):
         t0 = time.perf_counter()
         rec = read_mapped(path, mapping)
         best_g = min(best_g, time.perf_counter() - t0)
+        del rec
+        t0 = time.perf_counter()
+        chunked()
+        best_c = min(best_c, time.perf_counter() - t0)
         t0 = time.perf_counter()
         arr = pd.read_csv(path, skiprows=HEADER_LINE, engine="pyarrow").to_numpy()
         best_p = min(best_p, time.perf_counter() - t0)
+    rec = read_mapped(path, mapping)
     assert rec.intensity.shape == (2, args.rows) and arr.shape == (args.rows, 3)
     assert rec.fs_hz == 1e5, rec.fs_hz
     np.testing.assert_allclose(rec.intensity, arr[:, 1:].T, rtol=1e-15)
-    print(f"rows: {args.rows:,}, 3 columns (time + 2 probes), best of {args.rounds}")
-    print(f"(a) granchute read_mapped:                 {best_g:7.3f} s  ({args.rows / best_g / 1e6:.2f} M rows/s)")
-    print(f"(b) pandas.read_csv(engine='pyarrow'):      {best_p:7.3f} s  ({args.rows / best_p / 1e6:.2f} M rows/s)")
-    print(f"ratio (a)/(b): {best_g / best_p:.2f}  (goal <= 1.5)")
-
+    _n, total = chunked()
+    assert total == float(sum(rec.intensity[0, a:a + args.chunk].sum() for a in range(0, args.rows, args.chunk)))
+    del rec, arr
+    tracemalloc.start()
+    chunked()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    size = path.stat().st_size
+    rate = args.rows / 1e6
+    print(f"rows: {args.rows:,}, 3 columns (time + 2 probes), {size / 2**20:.0f} MiB, best of {args.rounds}")
+    print(f"(a) granchute read_mapped (whole):          {best_g:7.3f} s  ({rate / best_g:.2f} M rows/s)")
+    print(f"(c) granchute open_mapped (chunks of {args.chunk}): {best_c:7.3f} s  ({rate / best_c:.2f} M rows/s)")
+    print(f"(b) pandas.read_csv(engine='pyarrow'):      {best_p:7.3f} s  ({rate / best_p:.2f} M rows/s)")
+    print(f"ratio (a)/(b): {best_g / best_p:.2f}, (c)/(b): {best_c / best_p:.2f}  (goal <= 1.5)")
+    print(f"chunked read, peak traced memory: {peak / 2**20:.1f} MiB = {peak / size:.3f} × the file size")
 
 if __name__ == "__main__":
     main()

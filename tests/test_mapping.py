@@ -444,3 +444,95 @@ def test_csv_channels_in_any_order_whole_and_chunked(tmp_path, volts):
 
     _hdr, blocks = open_mapped(path, m, chunk_samples=30_000)
     np.testing.assert_array_equal(np.concatenate([b for _, b in blocks], axis=1), volts[[2, 0, 1]])
+
+
+def _arrow_and_c_blocks(path, mapping, chunk, monkeypatch):
+    """The chunked read with pyarrow's streaming reader, then with pandas' C engine alone."""
+    import granchute.recording._csv as gcsv
+    from granchute.recording import open_mapped
+
+    def blocks():
+        _hdr, it = open_mapped(path, mapping, chunk_samples=chunk)
+        return [b for _, b in it]
+
+    arrow = blocks()
+    with monkeypatch.context() as mp:
+        mp.setattr(gcsv, "has_pyarrow", lambda: False)
+        c_engine = blocks()
+    return arrow, c_engine
+
+
+def test_csv_chunks_through_pyarrow_equal_the_c_engine_and_the_whole_read(tmp_path, monkeypatch):
+    pytest.importorskip("pyarrow")
+    rng = np.random.default_rng(7)
+    n = 50_001
+    v = (rng.standard_normal((3, n)) * 10.0 ** rng.integers(-12, 12, (3, n))).tolist()  # 17-digit values
+    lines = ["Model,DSO", "Sample Interval,1e-05", "", "Time (s),A,B,C"]
+    lines += [f"{k / 1e5!r},{v[0][k]!r},{v[1][k]:.17g},{v[2][k]:.6g}" for k in range(n)]
+    path = tmp_path / "scope.csv"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    m = InputMapping(channels=("C", "A"), probe_x_m=(0.1, 0.3))
+    whole = read_mapped(path, m).intensity
+    assert whole[1].tolist() == v[0] and whole[0].tolist() == [float(f"{x:.6g}") for x in v[2]]
+    for chunk in (1000, 4096, n, 2 * n):
+        arrow, c_engine = _arrow_and_c_blocks(path, m, chunk, monkeypatch)
+        assert [b.shape[1] for b in arrow] == [b.shape[1] for b in c_engine]
+        assert all(b.shape[1] == chunk for b in arrow[:-1])
+        np.testing.assert_array_equal(np.concatenate(arrow, axis=1), whole)  # bit for bit
+        np.testing.assert_array_equal(np.concatenate(c_engine, axis=1), whole)
+
+
+@pytest.mark.parametrize(("row", "match"), [("1e-05,7,x\n", "unreadable CSV data"),
+                                            ("1e-05,7\n", "data row 1 .*column 'B' is empty or not finite"),
+                                            ("1e-05,7,nan\n", "unreadable CSV data"),
+                                            ("1e-05,7,\n", "data row 1 .*column 'B' is empty or not finite")])
+def test_csv_chunk_errors_are_the_c_engines(tmp_path, monkeypatch, row, match):
+    pytest.importorskip("pyarrow")
+    path = tmp_path / "bad.csv"
+    path.write_text("t,A,B\n0,1,2\n" + row + "".join(f"{k * 1e-5!r},3,4\n" for k in range(2, 20)))
+    m = InputMapping(probe_x_m=(0.1, 0.3), fs_hz=1e5)
+    for has in (True, False):
+        import granchute.recording._csv as gcsv
+
+        monkeypatch.setattr(gcsv, "has_pyarrow", lambda has=has: has)
+        from granchute.recording import open_mapped
+
+        with pytest.raises(RecordingError, match=match):
+            _hdr, it = open_mapped(path, m, chunk_samples=4)
+            list(it)
+
+
+def test_csv_blank_lines_are_counted_out(tmp_path):
+    path = tmp_path / "blank.csv"
+    path.write_bytes(b"t,A\r\n0,1\r\n\r\n\r\n1e-05,2\n\n\n2e-05,3")
+    from granchute.recording import open_mapped
+
+    hdr, it = open_mapped(path, InputMapping(probe_x_m=(0.1,)), chunk_samples=2)
+    assert hdr.n_samples == 3 and np.concatenate([b for _, b in it], axis=1).tolist() == [[1.0, 2.0, 3.0]]
+
+
+def test_csv_chunks_through_pyarrow_have_bounded_memory(tmp_path):
+    pytest.importorskip("pyarrow")
+    import tracemalloc
+
+    from granchute.recording import open_mapped
+
+    path = tmp_path / "big.csv"
+    rows = 4_000_000
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("Sample Interval,1e-05\nTime (s),A,B\n")
+        for a in range(0, rows, 1 << 20):
+            k = np.arange(a, min(a + (1 << 20), rows))
+            np.savetxt(fh, np.column_stack([k / 1e5, 2 + np.sin(k), 2 + np.cos(k)]), fmt="%.8g,%.6g,%.6g")
+    size = path.stat().st_size
+    assert size > 80 * 2**20
+    _hdr, warm = open_mapped(path, InputMapping(probe_x_m=(0.1, 0.3)), chunk_samples=10)
+    next(warm)  # the modules imported on the first read are not the data's memory
+    warm.close()
+    tracemalloc.start()
+    hdr, it = open_mapped(path, InputMapping(probe_x_m=(0.1, 0.3)), chunk_samples=1 << 16)
+    n = sum(b.shape[1] for _, b in it)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert n == hdr.n_samples == rows
+    assert peak < size / 5, (peak, size)  # 4 MiB blocks of text and of 65536 rows, not the file

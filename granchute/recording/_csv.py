@@ -28,7 +28,7 @@ import csv
 import io
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +47,7 @@ from granchute.recording._core import (
     recording_from_arrays,
 )
 
-__all__ = ["iter_csv_chunks", "read_csv", "read_csv_header", "write_csv"]
+__all__ = ["iter_csv_chunks", "read_csv", "read_csv_header", "stream_float_blocks", "write_csv"]
 
 _TEXT_KEYS = frozenset({"material", "truth_json"})
 _FLOAT_KEYS = frozenset({"fs_hz", *METADATA_KEYS} - _TEXT_KEYS - {"dark_counts"})
@@ -207,7 +207,99 @@ def _diagnose_rows(path: Path, skip: int, columns: list[str], src: str) -> None:
                         f"channel without gaps, or cut the record before line {lineno}")
 
 
+def has_pyarrow() -> bool:
+    """True when pyarrow can be imported (its CSV reader parses on every core)."""
+    import importlib.util
+
+    return importlib.util.find_spec("pyarrow") is not None
+
+
+_ARROW_BLOCK = 4 << 20  # bytes of text per pyarrow block: a few MB keeps memory bounded
+
+
+def _data_offset(path: Path, skip: int) -> int | None:
+    """Byte offset of line ``skip`` (0-based), or None when the skipped lines end in a bare CR."""
+    with open(path, "rb") as fh:
+        skipped = b"".join(fh.readline() for _ in range(skip))
+    return None if b"\r" in skipped.replace(b"\r\n", b"") else len(skipped)
+
+
+def _arrow_blocks(path: Path, offset: int, n_columns: int, use: list[int], *, sep: str,
+                  chunk: int) -> Iterator[NDArray[np.float64]]:
+    """(m, len(use)) float64 blocks of exactly ``chunk`` rows (the last shorter), Fortran-ordered, via pyarrow."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    names = [f"c{i}" for i in range(n_columns)]
+    keep = [names[i] for i in use]  # include_columns gives the columns in this order
+    read = pacsv.ReadOptions(column_names=names, block_size=_ARROW_BLOCK)
+    parse = pacsv.ParseOptions(delimiter=sep)
+    convert = pacsv.ConvertOptions(column_types=dict.fromkeys(keep, pa.float64()), include_columns=keep,
+                                   null_values=[""], strings_can_be_null=False)
+    with pa.OSFile(str(path)) as raw:
+        raw.seek(offset)
+        reader = pacsv.open_csv(raw, read_options=read, parse_options=parse, convert_options=convert)
+        out = np.empty((chunk, len(use)), order="F")
+        filled = 0
+        for batch in reader:
+            cols = [batch.column(j).to_numpy(zero_copy_only=False) for j in range(len(use))]
+            pos, n = 0, batch.num_rows
+            while pos < n:
+                take = min(chunk - filled, n - pos)
+                for j, col in enumerate(cols):
+                    out[filled:filled + take, j] = col[pos:pos + take]
+                filled += take
+                pos += take
+                if filled == chunk:
+                    yield out
+                    out = np.empty((chunk, len(use)), order="F")
+                    filled = 0
+        if filled:
+            yield out[:filled]
+
+
+def stream_float_blocks(path: Path, skip: int, n_columns: int, use: list[int], *, sep: str, chunk: int,
+                        fallback: Callable[[], Iterator[NDArray[np.float64]]]) -> Iterator[NDArray[np.float64]]:
+    """The columns ``use`` of a CSV's data rows (after ``skip`` lines) in blocks of ``chunk`` rows, streamed.
+
+    pyarrow's streaming reader parses the blocks (bit-identical to pandas' C engine and to ``float``
+    on decimal text). A block it cannot parse, or one holding a non-finite value, hands over to
+    ``fallback`` (the C engine's chunks of ``chunk`` rows, from the first row): its blocks up to
+    that point are dropped and the rest, with its error messages naming the bad row, are yielded.
+    Memory: a few blocks of ``chunk`` rows and of 4 MiB of text.
+    """
+    import pyarrow as pa
+
+    done = 0
+    offset = _data_offset(path, skip)
+    if offset is not None:
+        try:
+            for block in _arrow_blocks(path, offset, n_columns, use, sep=sep, chunk=chunk):
+                if not np.isfinite(block).all():
+                    break
+                yield block
+                done += block.shape[0]
+            else:
+                return
+        except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError):
+            pass
+    for block in fallback():  # done is a whole number of blocks: all but the last are full
+        if done > 0:
+            done -= block.shape[0]
+            continue
+        yield block
+
+
 def _frames(path: Path, skip: int, columns: list[str], src: str, chunk: int | None) -> Iterator[NDArray[np.float64]]:
+    if chunk is not None and has_pyarrow():
+        yield from stream_float_blocks(path, skip, len(columns), list(range(len(columns))), sep=",", chunk=chunk,
+                                       fallback=lambda: _c_frames(path, skip, columns, src, chunk))
+        return
+    yield from _c_frames(path, skip, columns, src, chunk)
+
+
+def _c_frames(path: Path, skip: int, columns: list[str], src: str,
+              chunk: int | None) -> Iterator[NDArray[np.float64]]:
     import pandas as pd
 
     try:

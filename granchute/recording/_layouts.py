@@ -594,6 +594,27 @@ def _check_times(t: NDArray[np.float64], start: int, fs: float, t0: float, *, sr
 
 def _frames(path: Path, src: str, shape: CsvShape, skip: int, use: list[int], *,
             chunk: int | None) -> Iterator[NDArray[np.float64]]:
+    """The columns ``use`` (in that order) of the data rows: whole (``chunk`` None) or in blocks of ``chunk`` rows.
+
+    With pyarrow, decimal points and UTF-8 text, a whole read goes through pandas' pyarrow engine and
+    a chunked one through pyarrow's streaming reader (:func:`~granchute.recording._csv.stream_float_blocks`,
+    which hands a bad block to pandas' C engine for its message); else pandas' C engine.
+    """
+    from granchute.recording._csv import has_pyarrow, stream_float_blocks
+
+    arrow = shape.decimal == "." and shape.encoding == "utf-8-sig" and has_pyarrow()
+    if chunk is not None and arrow:
+        def c_engine() -> Iterator[NDArray[np.float64]]:
+            return _pandas_frames(path, src, shape, skip, use, chunk=chunk, arrow=False)
+
+        yield from stream_float_blocks(path, skip, len(shape.columns), use, sep=shape.sep, chunk=chunk,
+                                       fallback=c_engine)
+        return
+    yield from _pandas_frames(path, src, shape, skip, use, chunk=chunk, arrow=arrow)
+
+
+def _pandas_frames(path: Path, src: str, shape: CsvShape, skip: int, use: list[int], *,
+                   chunk: int | None, arrow: bool) -> Iterator[NDArray[np.float64]]:
     import pandas as pd
 
     order = sorted(range(len(use)), key=lambda k: use[k])
@@ -604,7 +625,7 @@ def _frames(path: Path, src: str, shape: CsvShape, skip: int, use: list[int], *,
         return a if np.array_equal(back, np.arange(back.size)) else a[:, back]
 
     try:
-        if chunk is None and shape.decimal == "." and shape.encoding == "utf-8-sig" and _has_pyarrow():
+        if chunk is None and arrow:
             # a whole read: pandas' pyarrow engine parses on every core
             frame = pd.read_csv(path, skiprows=skip, header=None, usecols=use, sep=shape.sep, dtype=np.float64,
                                 engine="pyarrow", na_values=[""], keep_default_na=False)
@@ -625,24 +646,24 @@ def _frames(path: Path, src: str, shape: CsvShape, skip: int, use: list[int], *,
             from exc
 
 
-def _has_pyarrow() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("pyarrow") is not None
-
-
 def _count_rows(path: Path, skip: int) -> int:
-    """Non-blank lines after the first ``skip`` (streamed in 16 MiB blocks)."""
+    """Non-blank lines after the first ``skip`` (streamed in 4 MiB blocks; ``\\n`` or ``\\r\\n`` line ends)."""
     n = 0
+    buf = bytearray(2 + (1 << 22))
+    view = memoryview(buf)
+    buf[:2] = b"\n\n"  # the two bytes before each block: the lines before the data ended
     with open(path, "rb") as fh:
         for _ in range(skip):
             fh.readline()
         last = b"\n"
-        while block := fh.read(1 << 24):
-            n += block.count(b"\n") - block.count(b"\n\n") - block.count(b"\n\r\n")
-            if last == b"\n" and block[:1] in (b"\n", b"\r"):
-                n -= 1
-            last = block[-1:]
+        while got := fh.readinto(view[2:]):
+            a = np.frombuffer(buf, np.uint8, count=2 + got)
+            ends = np.flatnonzero(a[2:] == 10) + 2
+            before = a[ends - 1]
+            blank = (before == 10) | ((before == 13) & (a[ends - 2] == 10))
+            n += ends.size - int(np.count_nonzero(blank))
+            last = bytes(a[-1:])
+            buf[:2] = bytes(a[-2:])
         if last not in (b"\n", b""):
             n += 1
     return n

@@ -400,7 +400,8 @@ def iter_mapped_chunks(path: str | Path, flags: InputMapping = _EMPTY, profile: 
 
     ``block`` has shape (n_probes, m), m = ``chunk_samples`` (the last shorter). Memory stays
     bounded by a few blocks for TDMS (npTDMS ``data_chunks``), HDF5 and MAT v7.3 (h5py slices),
-    CSV (pandas chunks) and npz; a MAT v5 file is loaded whole (scipy.io cannot read part of one).
+    CSV (pyarrow's streaming reader, else pandas chunks) and npz; a MAT v5 file is loaded whole
+    (scipy.io cannot read part of one).
     """
     if not (isinstance(chunk_samples, int | np.integer) and chunk_samples > 0):
         raise OptionError(f"chunk_samples={chunk_samples!r} must be a positive integer (e.g. 1 << 20)")
