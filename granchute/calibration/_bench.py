@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from granchute._numerics import weighted_least_squares
-from granchute.calibration._law import Calibration, CalibrationError, _log_line, fit_calibration
+from granchute.calibration._law import Calibration, CalibrationError, _log_line, _root_of_excess, fit_calibration
 from granchute.calibration._light import dark_per_probe, mean_light_of_file
 from granchute.errors import PhysicsDomainError
 
@@ -218,17 +218,8 @@ def _pooled_scatter(h_m: FloatArray, intensity: FloatArray, rel: FloatArray | No
         ones = np.ones_like(h_m)
         rms = math.sqrt(sum(_log_line(h_m, row, ones)[2] for row in log_i) / dof)
         return max(rms, 1e-12)  # exact (synthetic) points: a vanishing, not a zero, error
-    def excess(r: float) -> float:
-        return sum(_log_line(h_m, row, np.sqrt(e**2 + r * r))[2] for row, e in zip(log_i, rel, strict=True)) - dof
-
-    if excess(0.0) <= 0:
-        return 0.0
-    from scipy.optimize import brentq
-
-    hi_r = 1e-3
-    while excess(hi_r) > 0 and hi_r < 10:
-        hi_r *= 4
-    return float(brentq(excess, 0.0, hi_r, xtol=1e-12, rtol=1e-10))
+    return _root_of_excess(lambda r: sum(_log_line(h_m, row, np.sqrt(e**2 + r * r))[2]
+                                         for row, e in zip(log_i, rel, strict=True)) - dof)
 
 
 def _fit_probes(h_m: FloatArray, intensity: FloatArray, err: FloatArray | None, *, names: Sequence[str],

@@ -6,7 +6,7 @@ Forterre & Pouliquen (2003), §3.2 and figure 4. Re-exported by :mod:`granchute.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, NamedTuple
 
@@ -253,9 +253,15 @@ def _relative_scatter(h: FloatArray, i: FloatArray, rel: FloatArray, dof: int) -
     """
     log_i = np.log(i)
 
-    def excess(r: float) -> float:
-        return _log_line(h, log_i, np.sqrt(rel**2 + r * r))[2] - dof
+    return _root_of_excess(lambda r: _log_line(h, log_i, np.sqrt(rel**2 + r * r))[2] - dof)
 
+
+def _root_of_excess(excess: Callable[[float], float]) -> float:
+    """The extra scatter r >= 0 where ``excess(r)`` (chi² minus its degrees of freedom, falling in r) is 0.
+
+    Zero when the given errors already explain the scatter; else bracketed from 1e-3 upwards (to 10,
+    a relative scatter no calibration has) and found by Brent's method.
+    """
     if excess(0.0) <= 0:
         return 0.0
     from scipy.optimize import brentq

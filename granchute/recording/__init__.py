@@ -67,6 +67,7 @@ from granchute.recording._core import (
     SampleChecker,
     _recording_from_arrays,  # noqa: F401  (the foundation name, kept for other modules)
     check_samples,
+    checked_blocks,
     recording_from_arrays,
     sampling_rate_from,
 )
@@ -250,19 +251,7 @@ def iter_chunks(path: str | Path, *, chunk_samples: int = 1 << 20,
     fmt = FORMATS[_suffix(path, FORMATS)]
     tdms_opts = {"group": overrides.pop("group")} if "group" in overrides else {}
     header = fmt.header(path, **overrides, **tdms_opts)
-    chk = SampleChecker(str(path), header.n_probes, dtype=header.dtype, adc_min=header.adc_min_counts,
-                        adc_max=header.adc_max_counts, dark=header.dark_counts, probe_x_m=header.probe_x_m)
-    start = 0
-    for block in fmt.chunks(path, header, int(chunk_samples), **tdms_opts):
-        if block.shape[0] != header.n_probes:
-            raise RecordingError(f"{path}: a block has {block.shape[0]} probes, the header {header.n_probes}")
-        chk.update(start, block)
-        yield start, block
-        start += block.shape[1]
-    if start != header.n_samples:
-        raise RecordingError(f"{path}: read {start} samples per probe but the header says {header.n_samples}; "
-                             f"the file is truncated")
-    chk.finish()
+    yield from checked_blocks(str(path), header, fmt.chunks(path, header, int(chunk_samples), **tdms_opts))
 
 
 def convert_recording(source: str | Path, target: str | Path, *, write_options: Mapping[str, Any] | None = None,

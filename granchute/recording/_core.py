@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -400,6 +400,29 @@ class SampleChecker:
                 warnings.warn(
                     f"{self.src}: {ch} is constant ({self.lo[k]:g}): no signal; check the detector or drop this probe",
                     DataQualityWarning, stacklevel=3)
+
+
+def checked_blocks(src: str, header: RecordingHeader,
+                   blocks: Iterable[NDArray[Any]]) -> Iterator[tuple[int, NDArray[Any]]]:
+    """``(start, block)`` pairs of ``blocks``, each checked as it comes (:class:`SampleChecker`).
+
+    Every block must hold ``header.n_probes`` rows, and together ``header.n_samples`` samples per
+    probe (fewer means a truncated file, or one that changed while read); the warnings about dark or
+    saturated channels come after the last block.
+    """
+    chk = SampleChecker(src, header.n_probes, dtype=header.dtype, adc_min=header.adc_min_counts,
+                        adc_max=header.adc_max_counts, dark=header.dark_counts, probe_x_m=header.probe_x_m)
+    start = 0
+    for block in blocks:
+        if block.shape[0] != header.n_probes:
+            raise RecordingError(f"{src}: a block has {block.shape[0]} probes, the header {header.n_probes}")
+        chk.update(start, block)
+        yield start, block
+        start += block.shape[1]
+    if start != header.n_samples:
+        raise RecordingError(f"{src}: read {start} samples per probe but the header says {header.n_samples}; the "
+                             f"file is truncated or changed while read")
+    chk.finish()
 
 
 def check_samples(rec: Recording) -> Recording:

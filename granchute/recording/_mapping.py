@@ -37,7 +37,7 @@ from granchute.errors import DataQualityWarning, OptionError, RecordingError, re
 from granchute.recording._core import (
     Recording,
     RecordingHeader,
-    SampleChecker,
+    checked_blocks,
     existing_file,
     recording_from_arrays,
     sampling_rate_from,
@@ -346,17 +346,7 @@ def _chunks(plan: _Plan, header: RecordingHeader, chunk_samples: int) -> Iterato
     if plan.layout is None:
         yield from iter_chunks(plan.path, chunk_samples=chunk_samples, **plan.overrides)
         return
-    chk = SampleChecker(plan.src, header.n_probes, dtype=header.dtype, adc_min=header.adc_min_counts,
-                        adc_max=header.adc_max_counts, dark=header.dark_counts, probe_x_m=header.probe_x_m)
-    start = 0
-    for block in plan.layout.chunks(chunk_samples):
-        chk.update(start, block)
-        yield start, block
-        start += block.shape[1]
-    if start != header.n_samples:
-        raise RecordingError(f"{plan.src}: read {start} samples per probe but expected {header.n_samples}; the "
-                             f"file is truncated or changed while read")
-    chk.finish()
+    yield from checked_blocks(plan.src, header, plan.layout.chunks(chunk_samples))
 
 
 # ------------------------------------------------------------------ public
