@@ -1,4 +1,5 @@
-"""Forcing frequency f0 from the data: the spectral peak, refined by the phase progression across cycles.
+"""Forcing frequency f0 from the data: the harmonic comb of the strong spectral lines, refined by a joint
+least-squares fit of all its harmonics.
 
 docs/signal.md, "Forcing estimate".
 """
@@ -7,17 +8,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from granchute.errors import RecordingError
 from granchute.signal._common import as_input, fast_len
-from granchute.signal._counts import DeltaH
-from granchute.signal._harmonics import extract_harmonics
 
 __all__ = ["ForcingEstimate", "estimate_forcing_hz"]
+
+_SPECTRUM_RATE_HZ = 4000.0  # block means bring δh to about this rate before the spectrum
+_ALIAS_FREE = 0.1  # lines are sought below this fraction of the block-mean rate (block-mean aliases are weak)
+_MAINS_HZ = (50.0, 60.0)  # lamp flicker: lines at its multiples need not be harmonics of f0
+_DRIFT_DEGREE = 3  # Legendre drift removed with the harmonics
+_UNEXPLAINED = 1e-3  # line power a comb may leave unexplained (fraction of the total)
 
 
 @dataclass(frozen=True)
@@ -29,18 +34,33 @@ class ForcingEstimate:
     frequency_hz : float
         f0 [Hz].
     frequency_err_hz : float
-        1σ error [Hz], from the phase progression across cycles.
+        1σ error [Hz], from the joint least-squares fit of the harmonics (white residual assumed).
     coarse_hz : float
-        The spectral-peak estimate before refinement [Hz].
+        The spectral estimate before refinement [Hz]: the comb fitted to the strong lines.
+    harmonic_orders : tuple of int
+        Order k of each strong spectral line the comb explains (1 is the fundamental; the air jet can
+        make k = 2 or 3 the strongest).
+    harmonics_fitted : int
+        Harmonics used in the refinement.
     """
 
     frequency_hz: float
     frequency_err_hz: float
     coarse_hz: float
+    harmonic_orders: tuple[int, ...] = ()
+    harmonics_fitted: int = 0
+
+
+class _Lines(NamedTuple):
+    """Strong spectral lines: frequency [Hz], power (arbitrary), and the bin width 1/T [Hz]."""
+
+    freq: NDArray[np.float64]
+    power: NDArray[np.float64]
+    bin_hz: float
 
 
 def estimate_forcing_hz(
-    dh: DeltaH | ArrayLike,
+    dh: Any | ArrayLike,
     fs_hz: float | None = None,
     *,
     harmonics: int = 10,
@@ -48,12 +68,14 @@ def estimate_forcing_hz(
     f_max_hz: float | None = None,
     iterations: int = 3,
 ) -> ForcingEstimate:
-    """Estimate and refine the forcing frequency f0.
+    """Estimate and refine the forcing frequency f0, for any record length and sampling rate.
 
-    Coarse: the strongest spectral line in [f_min, f_max] (Hann window, parabolic interpolation),
-    taken down to the lowest significant sub-multiple (the air-jet forcing can make a harmonic
-    stronger than the fundamental). Refined: the phase of each harmonic, fitted block by block,
-    advances by 2π k δf per second when f0 is off by δf; its weighted slope gives δf.
+    Coarse: the strong lines of a windowed, zero-padded periodogram of the block-averaged, detrended δh
+    (all probes); f0 is the highest frequency of which every strong line is a harmonic, with a line at
+    f0 itself or at both 2 f0 and 3 f0 (the blow-only air jet can make a harmonic stronger than the
+    fundamental, paper figure 5; a sub-multiple with no line of its own is never taken). Refined:
+    Gauss-Newton on f0 of the least-squares fit of a Legendre drift and the harmonics 1..K to every
+    probe jointly (variable projection); the error comes from the same fit.
 
     Parameters
     ----------
@@ -62,11 +84,11 @@ def estimate_forcing_hz(
     fs_hz : float, optional
         Rate of an array ``dh`` [Hz].
     harmonics : int, keyword-only
-        Harmonics used in the refinement.
+        Harmonics used in the refinement, at most.
     f_min_hz, f_max_hz : float, keyword-only
-        Search range [Hz]; f_max defaults to min(50 Hz, fs/(2 K)).
+        Range of f0 [Hz]; f_max defaults to min(50 Hz, fs/(2 K)).
     iterations : int, keyword-only
-        Refinement passes at most.
+        Gauss-Newton steps at full K at most (two more run with K ≤ 3 first).
 
     Returns
     -------
@@ -75,92 +97,206 @@ def estimate_forcing_hz(
     Raises
     ------
     RecordingError
-        When the record is too short to resolve a line in [f_min, f_max].
+        When the record is too short for the range, or no spectral line stands above the noise.
     """
     y, fs, _, _, m, _, _, _ = as_input(dh, fs_hz, None, None)
-    coarse, df = _spectral_peak_hz(y, fs, harmonics=harmonics, f_min_hz=f_min_hz, f_max_hz=f_max_hz)
-    f0, err = _refine_by_phase(y, fs, m, coarse, df, harmonics=harmonics, iterations=iterations)
-    return ForcingEstimate(frequency_hz=float(f0), frequency_err_hz=float(err), coarse_hz=float(coarse))
+    n = y.shape[1]
+    duration = n / fs
+    fmax = f_max_hz if f_max_hz is not None else min(50.0, fs / (2.0 * max(harmonics, 1)))
+    b = max(1, int(fs // _SPECTRUM_RATE_HZ))
+    z, w = _block_means(y, m, b)
+    fs_d = fs / b
+    ceiling = min(4.0 * fmax, (_ALIAS_FREE if fs_d < fs else 0.4) * fs_d)
+    lo = max(f_min_hz, 1.5 / duration)
+    if z.shape[1] < 16 or ceiling <= lo or fmax <= lo:
+        raise RecordingError(f"the record ({duration:g} s at {fs:g} Hz) is too short to estimate f0 in "
+                             f"[{f_min_hz:g}, {fmax:g}] Hz; record longer or give --forcing-hz")
+    coarse, orders = _comb(z, w, fs_d, duration=duration, lo=lo, fmax=fmax, ceiling=ceiling)
+    K = max(1, min(harmonics, int(0.4 * fs_d / coarse)))
+    f0, err = _refine(z, w, fs_d, coarse, K=K, iterations=iterations)
+    if not abs(f0 - coarse) < 0.5 / duration:
+        f0, err = coarse, 0.1 / duration  # the fit left the line: keep the spectral estimate
+    return ForcingEstimate(frequency_hz=float(f0), frequency_err_hz=float(err), coarse_hz=float(coarse),
+                           harmonic_orders=tuple(orders), harmonics_fitted=K)
 
 
-def _spectral_peak_hz(y: NDArray[Any], fs: float, *, harmonics: int, f_min_hz: float,
-                      f_max_hz: float | None) -> tuple[float, float]:
-    """Coarse f0 [Hz] and the bin spacing [Hz]: the strongest line in range, taken down to its lowest
-    significant sub-multiple (Hann window, parabolic interpolation of the log power)."""
+def _block_means(y: NDArray[Any], m: NDArray[np.bool_] | None,
+                 b: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """δh averaged over blocks of ``b`` samples, shape (P, n // b), and the weight of each block (its
+    unmasked fraction)."""
+    P, n = y.shape
+    nb = n // b
+    if m is None:
+        return y[:, :nb * b].reshape(P, nb, b).sum(axis=2, dtype=np.float64) / b, np.ones((P, nb))
+    good = ~m[:, :nb * b].reshape(P, nb, b)
+    cnt = good.sum(axis=2)
+    z = np.where(good, y[:, :nb * b].reshape(P, nb, b), 0.0).sum(axis=2, dtype=np.float64)
+    return z / np.maximum(cnt, 1), cnt / b
+
+
+def _detrended(z: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """z minus its weighted Legendre drift, scaled to unit rms, 0 at empty blocks."""
+    V = np.polynomial.legendre.legvander(np.linspace(-1.0, 1.0, z.shape[1]), _DRIFT_DEGREE)
+    out = np.empty_like(z)
+    for p in range(z.shape[0]):
+        sw = np.sqrt(w[p])
+        c, *_ = np.linalg.lstsq(V * sw[:, None], z[p] * sw, rcond=None)
+        r = (z[p] - V @ c) * (w[p] > 0)
+        out[p] = r / max(float(np.sqrt(np.mean(r * r))), 1e-300)
+    return out
+
+
+def _blackman_harris(n: int) -> NDArray[np.float64]:
+    """4-term Blackman-Harris window (sidelobes below −92 dB, main lobe ±4 bins)."""
+    x = 2.0 * np.pi * np.arange(n) / n
+    return 0.35875 - 0.48829 * np.cos(x) + 0.14128 * np.cos(2 * x) - 0.01168 * np.cos(3 * x)
+
+
+def _strong_lines(r: NDArray[np.float64], fs_d: float, lo: float, hi: float, *, narrow: bool) -> _Lines:
+    """Local maxima of the zero-padded periodogram (summed over probes) in [lo, hi] that stand above the
+    noise (a running median, with a false-alarm margin for the number of bins) and above the window's
+    leakage (−60 dB of the strongest line for Blackman-Harris, −25 dB for Hann when ``narrow``).
+    Frequencies by parabolic interpolation of the log power."""
     from granchute import fft as _fft
 
-    n = y.shape[1]
-    nf = fast_len(n)
-    z = y[:, :nf].astype(np.float64)
-    z = z - z.mean(axis=1, keepdims=True)
-    z /= np.maximum(z.std(axis=1, keepdims=True), 1e-30)
-    win = np.hanning(nf)
-    Pw = np.sum(np.abs(_fft.rfft(z * win)) ** 2, axis=0)
-    df = fs / nf
-    fmax = f_max_hz if f_max_hz is not None else min(50.0, fs / (2.0 * harmonics))
-    lo, hi = max(2, int(f_min_hz / df)), min(Pw.size - 2, int(fmax / df))
-    if hi <= lo + 2:
-        raise RecordingError(f"the record ({n / fs:g} s) is too short to estimate f0 in [{f_min_hz}, {fmax}] Hz; "
-                             f"give --forcing-hz")
-    pk = lo + int(np.argmax(Pw[lo:hi]))
+    nb = r.shape[1]
+    win = np.hanning(nb) if narrow else _blackman_harris(nb)
+    nf = fast_len(2 * nb)
+    zp = np.zeros((r.shape[0], nf))
+    zp[:, :nb] = r * win
+    S = np.sum(np.abs(_fft.rfft(zp)) ** 2, axis=0)
+    df = fs_d / nf
+    i0, i1 = max(2, int(lo / df)), min(S.size - 2, math.ceil(hi / df) + 1)
+    bin_hz = fs_d / nb
+    half = max(8, round(8 * bin_hz / df))  # running median over ±8 record bins (at least)
+    seg = S[max(0, i0 - half):min(S.size, i1 + half)]
+    off = max(0, i0 - half)
+    from numpy.lib.stride_tricks import sliding_window_view
 
-    def interp(i: int) -> float:
-        a, b, c = np.log(Pw[i - 1:i + 2] + 1e-300)
-        den = a - 2 * b + c
-        return i + (0.5 * (a - c) / den if den != 0 else 0.0)
-
-    def significant(f: float) -> bool:
-        i = round(f / df)
-        if i < lo or i >= Pw.size - 2:
-            return False
-        i = i - 1 + int(np.argmax(Pw[i - 1:i + 2]))
-        w0, w1 = max(1, i - 40), min(Pw.size, i + 41)
-        floor = float(np.median(Pw[w0:w1]))
-        return bool(Pw[i] > 30.0 * floor)
-
-    fpk = interp(pk) * df
-    coarse = fpk
-    for mult in range(6, 1, -1):
-        if fpk / mult >= f_min_hz and significant(fpk / mult):
-            ii = round(fpk / mult / df)
-            ii = ii - 1 + int(np.argmax(Pw[ii - 1:ii + 2]))
-            coarse = interp(ii) * df
-            break
-    return coarse, df
+    pad = np.pad(seg, (half, half), mode="edge")
+    step = max(1, half // 4)
+    med_c = np.median(sliding_window_view(pad, 2 * half + 1)[::step], axis=1)
+    med = np.interp(np.arange(seg.size), np.arange(med_c.size) * step, med_c)
+    k = np.arange(i0, i1)
+    P, Pl, Pr = S[k], S[k - 1], S[k + 1]
+    floor = med[k - off]
+    n_bins = max(1.0, (hi - lo) / bin_hz)
+    factor = max(10.0, 1.44 * math.log(100.0 * n_bins))
+    ok = (P > Pl) & (P >= Pr) & (P > factor * floor)
+    if ok.any():
+        ok &= P > (3e-3 if narrow else 1e-6) * P[ok].max()
+    idx = k[ok]
+    a, b_, c = (np.log(S[idx - 1] + 1e-300), np.log(S[idx] + 1e-300), np.log(S[idx + 1] + 1e-300))
+    den = a - 2 * b_ + c
+    shift = np.where(den != 0, 0.5 * (a - c) / np.where(den != 0, den, 1.0), 0.0)
+    return _Lines((idx + shift) * df, S[idx], bin_hz)
 
 
-def _refine_by_phase(y: NDArray[Any], fs: float, m: NDArray[np.bool_] | None, coarse: float, df: float, *,
-                     harmonics: int, iterations: int) -> tuple[float, float]:
-    """f0 [Hz] and its 1σ error [Hz]: the SNR²k²-weighted mean of the per-harmonic phase slopes across
-    blocks, 2π k δf per second, applied ``iterations`` times (or until δf < 1e-6 f0)."""
-    n = y.shape[1]
-    f0 = coarse
-    err = df
-    K = max(1, min(harmonics, int((fs / 2.0) / f0) - 1))
-    for _ in range(iterations):
-        H = extract_harmonics(y, fs, f0, harmonics=K, drift_degree=1, mask=m)
-        per = H.per_cycle  # (P, nb, K)
-        nb = per.shape[1]
-        if nb < 3:
-            break
-        tb = (np.arange(nb) + 0.5) * H.block_s
+def _harmonic_orders(lines: _Lines, c: float) -> tuple[float, NDArray[np.int64], float]:
+    """(comb spacing refitted to the lines [Hz], order of each line (0: not a harmonic), power fraction
+    of the lines left unexplained, mains lines excused). Lines are taken in rising frequency; each one
+    within 0.4 bin of a multiple of the current spacing joins the fit f_j = k_j f."""
+    tol = 0.4 * lines.bin_hz
+    orders = np.zeros(lines.freq.size, dtype=np.int64)
+    num = den = 0.0
+    for j in np.argsort(lines.freq):
+        f = lines.freq[j]
+        k = round(f / c)
+        if k >= 1 and abs(f - k * c) <= tol:
+            orders[j] = k
+            num += f * k
+            den += k * k
+            c = num / den
+    mains = np.array([any(abs(f - round(f / h) * h) <= tol and f > 0.5 * h for h in _MAINS_HZ)
+                      for f in lines.freq], dtype=bool)
+    left = (orders == 0) & ~mains
+    return c, orders, float(lines.power[left].sum() / max(lines.power.sum(), 1e-300))
+
+
+def _supported(orders: NDArray[np.int64]) -> bool:
+    """A comb needs its own line, or lines at both 2 f and 3 f (whose difference is f)."""
+    have = set(orders.tolist())
+    return 1 in have or {2, 3} <= have
+
+
+def _fundamental(lines: _Lines, lo: float, hi: float, duration: float) -> tuple[float, list[int]] | None:
+    """The highest supported comb spacing in [lo, hi] that explains the strong lines, else the supported
+    one that explains most of their power; None without lines."""
+    best: tuple[float, float, float, NDArray[np.int64]] | None = None  # (unexplained, -f, f, orders)
+    for f_line in lines.freq:
+        for d in range(1, 7):
+            c0 = f_line / d
+            if not (lo <= c0 <= hi) or c0 * duration < 1.5:
+                continue
+            c, orders, left = _harmonic_orders(lines, c0)
+            if not _supported(orders):
+                continue
+            key = (max(left, _UNEXPLAINED), -c)
+            if best is None or key < (best[0], best[1]):
+                best = (key[0], key[1], c, orders)
+    if best is None:
+        return None
+    return best[2], sorted({int(k) for k in best[3] if k > 0})
+
+
+def _comb(z: NDArray[np.float64], w: NDArray[np.float64], fs_d: float, *, duration: float, lo: float,
+          fmax: float, ceiling: float) -> tuple[float, list[int]]:
+    """Coarse f0 [Hz] and the orders of the strong lines: Blackman-Harris first; Hann when the comb holds
+    fewer than 8 cycles per record (or none was found), so that close harmonics stay apart."""
+    r = _detrended(z, w)
+    lo_bh = max(lo, 4.0 / duration)
+    found = _fundamental(_strong_lines(r, fs_d, lo_bh, ceiling, narrow=False), lo, fmax, duration)
+    if found is None or found[0] * duration < 8.0:
+        narrow = _fundamental(_strong_lines(r, fs_d, max(lo, 2.0 / duration), ceiling, narrow=True),
+                              lo, fmax, duration)
+        found = narrow if narrow is not None else found
+    if found is None:
+        raise RecordingError(f"no spectral line of the record ({duration:g} s) stands above the noise in "
+                             f"[{lo:g}, {fmax:g}] Hz; give --forcing-hz")
+    return found
+
+
+def _refine(z: NDArray[np.float64], w: NDArray[np.float64], fs_d: float, f0: float, *, K: int,
+            iterations: int) -> tuple[float, float]:
+    """f0 [Hz] and its 1σ error [Hz]: Gauss-Newton (variable projection) on the least-squares fit of a
+    Legendre drift and harmonics 1..K to all probes, each weighted by its residual variance; the blocks
+    are averaged further to about 10 K f0 samples per second first."""
+    b2 = max(1, int(fs_d // max(10.0 * K * f0, 100.0)))
+    P, nb = z.shape
+    n2 = nb // b2
+    ww = w[:, :n2 * b2].reshape(P, n2, b2)
+    y = (z[:, :n2 * b2].reshape(P, n2, b2) * ww).sum(axis=2) / np.maximum(ww.sum(axis=2), 1e-300)
+    wt = ww.mean(axis=2)
+    T = n2 * b2 / fs_d
+    t = (np.arange(n2) + 0.5) * (b2 / fs_d) - 0.5 * T
+    drift = np.polynomial.legendre.legvander(2.0 * t / T, _DRIFT_DEGREE)
+    err = math.inf
+    schedule = [min(K, 3)] * 2 + [K] * max(1, iterations) if K > 3 else [K] * max(2, iterations)
+    for kk in schedule:
+        kt = 2.0 * np.pi * f0 * np.outer(t, np.arange(1, kk + 1))
+        cos, sin = np.cos(kt), np.sin(kt)
+        X = np.hstack([drift, cos, sin])
         num = den = 0.0
-        for p in range(per.shape[0]):
-            for k in range(K):
-                ph = np.unwrap(np.angle(per[p, :, k]))
-                ok = np.isfinite(ph)
-                if ok.sum() < 3:
-                    continue
-                slope, _ = np.polyfit(tb[ok], ph[ok], 1)
-                wgt = (H.amplitude[p, k] / max(H.amplitude_err[p, k], 1e-300)) ** 2 * (k + 1) ** 2
-                num += wgt * slope / (2 * np.pi * (k + 1))
-                den += wgt
-        if den == 0:
+        for p in range(P):
+            sw = np.sqrt(wt[p])
+            Q, R = np.linalg.qr(X * sw[:, None])
+            yp = y[p] * sw
+            coef = np.linalg.solve(R, Q.T @ yp)
+            res = yp - Q @ (Q.T @ yp)
+            a, b = coef[drift.shape[1]:drift.shape[1] + kk], coef[drift.shape[1] + kk:]
+            ks = 2.0 * np.pi * np.arange(1, kk + 1)
+            J = (t * ((-sin * a + cos * b) @ ks)) * sw
+            Jp = J - Q @ (Q.T @ J)
+            var = float(res @ res) / max(n2 - X.shape[1] - 1, 1)
+            if var <= 0:
+                continue
+            num += float(Jp @ res) / var
+            den += float(Jp @ Jp) / var
+        if den <= 0:
             break
-        dfh = num / den
-        f0 += dfh
-        T = n / fs
-        err = math.sqrt(6.0 / den) / (2 * np.pi * T) * 2.0 if den > 0 else df
-        if abs(dfh) < 1e-6 * f0:
+        step = num / den
+        f0 += step
+        err = 1.0 / math.sqrt(den)
+        if kk == K and abs(step) < 1e-3 * err:
             break
     return f0, err
