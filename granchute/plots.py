@@ -57,7 +57,8 @@ def _fig(ncols: int = 1, nrows: int = 1, *, size: tuple[float, float] = (6.0, 4.
 
 
 def plot_traces_and_spectra(t_s: ArrayLike, dh_m: ArrayLike, x_m: Sequence[float], freqs_hz: ArrayLike,
-                            psd: ArrayLike, *, forcing_hz: float | None = None, window_s: float = 2.0) -> Figure:
+                            psd: ArrayLike, *, forcing_hz: float | None = None, window_s: float = 2.0,
+                            unit: str = "m") -> Figure:
     """Thickness deformation at two probes and their cycle-averaged power spectra (paper figure 6).
 
     Parameters
@@ -74,6 +75,9 @@ def plot_traces_and_spectra(t_s: ArrayLike, dh_m: ArrayLike, x_m: Sequence[float
         Marks f0 and its harmonics.
     window_s : float
         Length of trace shown [s].
+    unit : {"m", "L_a"}
+        The unit of ``dh_m`` and ``psd``: metres (drawn in mm), or units of L_a when L_a is unknown
+        (δh/L_a = −δ ln I, drawn as it is).
     """
     t = np.asarray(t_s)
     dh = np.atleast_2d(np.asarray(dh_m))
@@ -81,11 +85,14 @@ def plot_traces_and_spectra(t_s: ArrayLike, dh_m: ArrayLike, x_m: Sequence[float
     p = np.atleast_2d(np.asarray(psd))
     fig, ax = _fig(2, 1, size=(5.5, 3.6))
     sel = t - t[0] <= window_s
+    metres = unit == "m"
     for i, x in enumerate(x_m):
-        ax[0, 0].plot(t[sel], dh[i, sel] * 1e3, lw=0.8, label=f"x = {x:.2f} m")
+        ax[0, 0].plot(t[sel], dh[i, sel] * (1e3 if metres else 1.0), lw=0.8, label=f"x = {x:.2f} m")
         ax[0, 1].semilogy(fq[1:], p[i, 1:], lw=0.8, label=f"x = {x:.2f} m")
-    ax[0, 0].set(xlabel="t [s]", ylabel="δh [mm]", title="thickness deformation")
-    ax[0, 1].set(xlabel="f [Hz]", ylabel="PSD [m²/Hz]", title="averaged power spectrum",
+    ax[0, 0].set(xlabel="t [s]", ylabel="δh [mm]" if metres else "δh / L_a  (L_a unknown)",
+                 title="thickness deformation")
+    ax[0, 1].set(xlabel="f [Hz]", ylabel="PSD [m²/Hz]" if metres else "PSD of δh / L_a [1/Hz]",
+                 title="averaged power spectrum",
                  xlim=(0, (forcing_hz or 5.0) * 6))
     if forcing_hz:
         for k in range(1, 6):

@@ -172,7 +172,8 @@ def write_recording_report(paths: Sequence[str | Path], figdir: str | Path, *, p
         df = table.to_frame()
         written.append(_write_csv(df, figs / f"{stem}_dispersion.csv"))
         spec = signal.averaged_spectrum_for_report(rec, **analysis_options)
-        fig = plots.plot_traces_and_spectra(spec.t_s, spec.dh, spec.x_m, spec.frequency_hz, spec.psd)
+        fig = plots.plot_traces_and_spectra(spec.t_s, spec.dh, spec.x_m, spec.frequency_hz, spec.psd,
+                                            forcing_hz=table.forcing_hz, unit=spec.unit)
         written += plots.save_figure(fig, figs / f"{stem}_traces_spectra", pdf=pdf)
         probes = table.probes_frame()
         written += plots.save_figure(plots.plot_amplitude_vs_x(**probes), figs / f"{stem}_amplitude_vs_x", pdf=pdf)

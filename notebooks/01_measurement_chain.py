@@ -78,7 +78,7 @@ for p, x in enumerate(rec.probe_x_m):
 
 # %%
 spec = signal.averaged_spectrum_for_report(rec)
-plots.plot_traces_and_spectra(spec.t_s, spec.dh, spec.x_m, spec.frequency_hz, spec.psd, forcing_hz=rec.forcing_hz)
+plots.plot_traces_and_spectra(spec.t_s, spec.dh, spec.x_m, spec.frequency_hz, spec.psd, forcing_hz=rec.forcing_hz, unit=spec.unit)
 
 # %% [markdown]
 # ## 4. Dispersion relation, and the integer cycle count

@@ -110,3 +110,21 @@ def test_phase_velocity_figure_draws_one_kinematic_curve_per_angle_when_c0_depen
     fig = plots.plot_phase_velocity_vs_froude(F, th["c0 θ = 32°"], theory=th)
     labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
     assert "c0 (kinematic waves) θ = 32°" in labels and "c0 (kinematic waves) θ = 36°" in labels
+
+
+def test_traces_say_their_unit_when_la_is_unknown():
+    """δh in units of L_a is drawn as it is and labelled so, never as millimetres."""
+    import numpy as np
+
+    from granchute import plots
+
+    t = np.arange(1000) / 500.0
+    dh = np.vstack([0.03 * np.sin(2 * np.pi * 3 * t), 0.1 * np.sin(2 * np.pi * 3 * t)])
+    f = np.linspace(0, 50, 26)
+    psd = np.ones((2, 26))
+    for unit, label, top in (("L_a", "δh / L_a", 0.1), ("m", "δh [mm]", 100.0)):
+        fig = plots.plot_traces_and_spectra(t, dh, [0.1, 0.7], f, psd, forcing_hz=3.0, unit=unit)
+        ax = fig.axes[0]
+        assert ax.get_ylabel().startswith(label)
+        drawn = max(float(np.max(line.get_ydata())) for line in ax.get_lines() if len(line.get_ydata()) > 2)
+        assert np.isclose(drawn, top, rtol=1e-3)  # the largest trace value as drawn

@@ -11,7 +11,11 @@ import argparse
 import os
 import sys
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+if TYPE_CHECKING:  # pragma: no cover - the library is imported when a command runs
+    from granchute.calibration import CalibrationSet
+    from granchute.recording import InputMapping
 
 __all__ = [
     "EXIT_BROKEN_PIPE",
@@ -195,3 +199,17 @@ def input_mapping(args: argparse.Namespace) -> tuple[Any, Any]:
         forcing_hz=getattr(args, "forcing_hz", None), calibration=getattr(args, "calibration", None))
     lab = getattr(args, "lab", None)
     return flags, (None if lab is None else load_lab_profile(lab))
+
+
+def calibration_from_inputs(flags: InputMapping,
+                            profile: InputMapping | None) -> tuple[InputMapping, CalibrationSet | None]:
+    """The calibration of ``--calibration`` (or the profile's), and L_a from it unless ``--la-mm`` gave one."""
+    path = flags.calibration or (profile.calibration if profile is not None else None)
+    if path is None:
+        return flags, None
+    import dataclasses
+
+    from granchute.calibration import load_calibration
+
+    cal = load_calibration(path)
+    return (dataclasses.replace(flags, la_m=cal.la_m) if flags.la_m is None else flags), cal

@@ -7,13 +7,12 @@ never the simulator).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from granchute.cli._common import Command, add_input_arguments, input_mapping, print_json
+from granchute.cli._common import Command, add_input_arguments, calibration_from_inputs, input_mapping, print_json
 
 if TYPE_CHECKING:  # pragma: no cover - the library is imported when the command runs
     from granchute.calibration import CalibrationSet
@@ -56,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Analyse every recording and print (or write) the results; returns the exit status."""
     flags, profile = input_mapping(args)
-    flags, calibration = _calibration(flags, profile)
+    flags, calibration = calibration_from_inputs(flags, profile)
     tables = [_analyze_one(path, flags, profile, args) for path in args.recordings]
     probes_of = _probes_with_thickness(calibration, flags, profile)
     rows = [r for t in tables for r in t.to_dict()]
@@ -73,17 +72,6 @@ def run(args: argparse.Namespace) -> int:
     for w in warns:
         print(f"warning: {w}", file=sys.stderr)
     return 0
-
-
-def _calibration(flags: InputMapping, profile: InputMapping | None) -> tuple[InputMapping, CalibrationSet | None]:
-    """The calibration of ``--calibration`` (or the profile's), and L_a from it unless ``--la-mm`` gave one."""
-    path = flags.calibration or (profile.calibration if profile is not None else None)
-    if path is None:
-        return flags, None
-    from granchute.calibration import load_calibration
-
-    cal = load_calibration(path)
-    return (dataclasses.replace(flags, la_m=cal.la_m) if flags.la_m is None else flags), cal
 
 
 def _probes_with_thickness(cal: CalibrationSet | None, flags: InputMapping,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from granchute.cli._common import Command, add_input_arguments, input_mapping
+from granchute.cli._common import Command, add_input_arguments, calibration_from_inputs, input_mapping
 
 __all__ = ["COMMAND"]
 
@@ -25,6 +25,7 @@ def run(args: argparse.Namespace) -> int:
     from granchute.report import write_report
 
     flags, profile = input_mapping(args)
+    flags, _ = calibration_from_inputs(flags, profile)  # L_a from the calibration, as analyze takes it
     opts = {} if args.speed_guess_m_s is None else {"speed_guess_m_s": args.speed_guess_m_s}
     for path in write_report(args.sources, args.outdir, pdf=args.pdf,
                              reader=lambda p: read_mapped(p, flags, profile), **opts):
