@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from granchute.cli import analyze, calibrate, campaign, convert, plan, report, simulate, theory
 from granchute.cli._common import (
     EXIT_BROKEN_PIPE,
+    EXIT_ERROR,
     EXIT_INTERRUPTED,
     EXIT_USAGE,
     Command,
@@ -28,6 +29,7 @@ from granchute.cli._common import (
     configure_logging,
     exit_status,
     float_list,
+    internal_error_line,
     one_line,
     print_json,
     silence_stdout,
@@ -58,7 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _dispatch(argv: Sequence[str] | None) -> int:
     """Parse, run the subcommand, and turn a reported error into its exit status."""
+    import warnings
+
     args = build_parser().parse_args(argv)
+    shown = warnings.showwarning
     configure_logging(debug=args.debug, verbose=args.verbose)
     try:
         return int(args._run(args))
@@ -69,12 +74,17 @@ def _dispatch(argv: Sequence[str] | None) -> int:
         raise
     except Exception as exc:
         status = exit_status(exc)
-        if status is None or (args.debug and not isinstance(exc, UsageError)):
+        if args.debug and not isinstance(exc, UsageError):
             raise
+        if status is None:  # not a planned error: still one line, and the way to the traceback
+            print(f"granchute {args.command}: {internal_error_line(exc)}", file=sys.stderr)
+            return EXIT_ERROR
         if status == EXIT_USAGE:
             args._parser.print_usage(sys.stderr)
         print(f"granchute {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return status
+    finally:
+        warnings.showwarning = shown  # the process's own warning display is left as it was
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 if TYPE_CHECKING:  # pragma: no cover - the library is imported when a command runs
@@ -90,6 +90,31 @@ def configure_logging(*, debug: bool, verbose: bool) -> None:
 
     level = logging.DEBUG if debug else (logging.INFO if verbose else logging.WARNING)
     logging.basicConfig(level=level, format="granchute: %(message)s", stream=sys.stderr)
+    if not debug:
+        import warnings
+
+        warnings.showwarning = _show_warning
+
+
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,  # noqa: PLR0917
+                  file: Any = None, line: str | None = None) -> None:
+    """A Python warning on the command line: one ``warning:`` line, without the source line
+    (the signature of :func:`warnings.showwarning`)."""
+    print(f"warning: {' '.join(str(message).split())}", file=sys.stderr if file is None else file)
+
+
+def refuse_overwriting_inputs(output: str | os.PathLike[str], inputs: Sequence[str | os.PathLike[str]],
+                              flag: str) -> None:
+    """Raise when ``output`` names one of the ``inputs`` (an input is never overwritten, ``--force`` or not)."""
+    import pathlib
+
+    out = pathlib.Path(output)
+    for src in inputs:
+        s = pathlib.Path(src)
+        same = out.resolve() == s.resolve() or (out.exists() and s.exists() and os.path.samefile(out, s))
+        if same:
+            raise UsageError(f"{flag} {output} is the input {src}; granchute never overwrites an input: "
+                             f"choose another output path")
 
 
 def exit_status(exc: BaseException) -> int | None:
@@ -106,6 +131,12 @@ def exit_status(exc: BaseException) -> int | None:
     if isinstance(exc, (GranchuteError, OSError)):
         return EXIT_ERROR
     return None
+
+
+def internal_error_line(exc: BaseException) -> str:
+    """The one line for an exception granchute did not plan for: a bug, said as one."""
+    return (f"internal error ({type(exc).__name__}: {one_line(exc)[:300]}); this is a bug in granchute: rerun "
+            f"with --debug for the traceback and report it")
 
 
 def one_line(exc: BaseException) -> str:

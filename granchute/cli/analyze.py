@@ -12,7 +12,14 @@ import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from granchute.cli._common import Command, add_input_arguments, calibration_from_inputs, input_mapping, print_json
+from granchute.cli._common import (
+    Command,
+    add_input_arguments,
+    calibration_from_inputs,
+    input_mapping,
+    print_json,
+    refuse_overwriting_inputs,
+)
 
 if TYPE_CHECKING:  # pragma: no cover - the library is imported when the command runs
     from granchute.calibration import CalibrationSet
@@ -54,6 +61,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Analyse every recording and print (or write) the results; returns the exit status."""
+    if args.output:
+        refuse_overwriting_inputs(args.output, args.recordings, "-o")
     flags, profile = input_mapping(args)
     flags, calibration = calibration_from_inputs(flags, profile)
     tables = [_analyze_one(path, flags, profile, args) for path in args.recordings]

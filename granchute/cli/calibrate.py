@@ -11,7 +11,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from granchute.cli._common import Command, UsageError, add_input_arguments, float_list, input_mapping, print_json
+from granchute.cli._common import (
+    Command,
+    UsageError,
+    add_input_arguments,
+    float_list,
+    input_mapping,
+    print_json,
+    refuse_overwriting_inputs,
+)
 
 __all__ = ["COMMAND", "add_arguments", "run"]
 
@@ -35,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from granchute.calibration import calibrate_from_recordings, calibrate_from_table
 
     out = Path(args.output)
+    refuse_overwriting_inputs(out, [*args.inputs, *([args.dark_file] if args.dark_file else [])], "-o")
     if out.exists() and not args.force:
         raise FileExistsError(f"{out} exists; give --force to overwrite it, or another -o")
     flags, profile = input_mapping(args)

@@ -224,7 +224,24 @@ def h5_layout(path: Path, src: str, sel: Selection, *, matlab: bool = False) -> 
 
         def find(name: str) -> str:
             key = name if name.startswith("/") else "/" + name
-            if key in f and hasattr(f[key], "shape"):
+            try:
+                link = f.get(key, getlink=True)
+            except (KeyError, ValueError):  # a path through a missing group
+                link = None
+            if isinstance(link, h5py.ExternalLink):
+                raise RecordingError(f"{src}: {name!r} is an external link to another file; granchute reads only "
+                                     f"data stored in the file itself: copy the data into it "
+                                     f"(h5py: f[name] = f[name][()])")
+            try:
+                obj = f[key] if key in f else None
+            except KeyError:  # a soft link to nothing
+                target = link.path if isinstance(link, h5py.SoftLink) else "?"
+                raise RecordingError(f"{src}: {name!r} is a link to {target!r}, which the file does not hold; "
+                                     f"name the dataset itself with --channels or --variable") from None
+            if obj is not None and hasattr(obj, "shape"):
+                if getattr(obj, "external", None):
+                    raise RecordingError(f"{src}: dataset {name!r} keeps its samples in another file (external "
+                                         f"storage); granchute reads only data stored in the file itself")
                 return key
             raise RecordingError(f"{src}: no {what[:-1]} {name!r}; the file holds {listing}; name one with "
                                  f"{'--variable' if sel.variable else '--channels'}")
@@ -299,13 +316,14 @@ def mat_layout(path: Path, src: str, sel: Selection) -> Layout:
     if _is_v73(path):
         return h5_layout(path, src, sel, matlab=True)
     from scipy.io import loadmat, whosmat
+    from scipy.io.matlab import MatReadError
 
     try:
         listing = _listing([(n, tuple(s)) for n, s, _cls in whosmat(path)])
         raw = loadmat(path, squeeze_me=False, chars_as_strings=True)
     except NotImplementedError as exc:
         raise RecordingError(f"{src}: a MAT v7.3 file without its header; install h5py and re-save it") from exc
-    except (ValueError, TypeError, OSError, EOFError, KeyError) as exc:
+    except (ValueError, TypeError, OSError, EOFError, KeyError, MatReadError) as exc:
         raise RecordingError(f"{src}: not a readable MAT file (truncated or corrupt?): {exc}") from exc
     variables = {k: v for k, v in raw.items() if not k.startswith("__")}
     if sel.variable is None and sel.channels is None and "intensity" in variables:
@@ -375,7 +393,12 @@ _UNIT_CELL = re.compile(r"^\s*([\(\[].*[\)\]]|[mµu]?s|[mµu]?v|seconds?|volts?|
 def _split(line: str, sep: str) -> list[str]:
     import csv
 
-    return [c.strip() for c in next(csv.reader([line], delimiter=sep))] if line.strip() else []
+    try:
+        return [c.strip() for c in next(csv.reader([line], delimiter=sep))] if line.strip() else []
+    except csv.Error as exc:  # e.g. a field of more than 131072 characters: not a CSV export of samples
+        raise RecordingError(f"a line of {len(line)} characters cannot be split into CSV fields ({exc}); "
+                             f"this is not a CSV export of samples, or give the rows to skip with --skip-rows N"
+                             ) from None
 
 
 def _is_numeric(cells: list[str], decimal: str) -> bool:
@@ -441,6 +464,15 @@ def _preamble_meta(head: list[tuple[int, str]], sep: str, dec: str, src: str) ->
 
 
 def csv_shape(path: Path, src: str, skip_rows: int | None) -> CsvShape:
+    """Find the header row (see :func:`_csv_shape`); errors of a line name the file."""
+    try:
+        return _csv_shape(path, src, skip_rows)
+    except RecordingError as exc:
+        msg = str(exc)
+        raise RecordingError(msg if msg.startswith(src) else f"{src}: {msg}") from None
+
+
+def _csv_shape(path: Path, src: str, skip_rows: int | None) -> CsvShape:
     """Find the header row: the last non-numeric row before the first numeric one (or the row after ``skip_rows``).
 
     A row of units under the header (``(s),(V)`` or ``second,Volt``) is recognised and skipped.

@@ -135,8 +135,9 @@ def load_lab_profile(path: str | Path) -> InputMapping:
             doc = tomllib.load(fh)
     except OSError as exc:
         raise RecordingError(f"lab profile {src}: cannot read it ({exc.strerror}); check the --lab path") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise RecordingError(f"lab profile {src} is not valid TOML: {exc}") from exc
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        why = " ".join(str(exc).split())
+        raise RecordingError(f"lab profile {src} is not valid TOML (UTF-8 text): {why}") from exc
     unknown = sorted(set(doc) - set(_PROFILE_KEYS))
     if unknown:
         raise RecordingError(f"lab profile {src}: unknown keys {unknown}; the keys are {sorted(_PROFILE_KEYS)}")
@@ -144,6 +145,9 @@ def load_lab_profile(path: str | Path) -> InputMapping:
     for key, v in doc.items():
         name = _PROFILE_KEYS[key]
         if name == "channels":
+            if not (isinstance(v, str) or (isinstance(v, list) and all(isinstance(c, str | int) for c in v))):
+                raise RecordingError(f"{src}: channels = {v!r}: give a list of names or 0-based indices, "
+                                     f'e.g. channels = ["Dev1/ai0", "Dev1/ai1"]')
             out[name] = tuple(str(c).strip() for c in (v.split(",") if isinstance(v, str) else v))
         elif name in ("probe_x_m", "dark"):
             out[name] = _floats(v, key, src)
@@ -220,7 +224,7 @@ def _native(path: Path, suffix: str, sel: Selection, src: str) -> bool:
         from granchute.recording._layouts import _TIME_NAME
 
         shape = csv_shape(path, src, None)
-        with open(path, encoding="utf-8-sig") as fh:
+        with open(path, encoding="utf-8-sig", errors="replace") as fh:  # latin-1 exports go the mapped way
             first = next((i for i, line in enumerate(fh) if line.strip() and not line.lstrip().startswith("#")), -1)
         cols = shape.columns
         return (shape.header_line == first and shape.units is None and shape.sep == "," and shape.decimal == "."
@@ -250,10 +254,11 @@ def _mat_native(path: Path, src: str) -> bool:
             raise RecordingError(f"{src}: not a readable MAT v7.3 file: {exc}") from exc
     else:
         from scipy.io import whosmat
+        from scipy.io.matlab import MatReadError
 
         try:
             dims = next((tuple(s) for n, s, _c in whosmat(path) if n == "intensity"), None)
-        except (ValueError, TypeError, OSError, EOFError, KeyError, NotImplementedError) as exc:
+        except (ValueError, TypeError, OSError, EOFError, KeyError, NotImplementedError, MatReadError) as exc:
             raise RecordingError(f"{src}: not a readable MAT file (truncated or corrupt?): {exc}") from exc
     return dims is not None and (len(dims) != 2 or dims[0] <= dims[1] or 1 in dims)
 

@@ -155,12 +155,13 @@ def _v73_intensity(f: Any, src: str) -> Any:
 
 def _load_v5(path: Path, src: str) -> dict[str, Any]:
     from scipy.io import loadmat
+    from scipy.io.matlab import MatReadError
 
     try:
         raw = loadmat(path, squeeze_me=True, mat_dtype=False, chars_as_strings=True)
     except NotImplementedError as exc:  # an HDF5 MAT file not caught by the header test
         raise RecordingError(f"{src}: a MAT v7.3 file without its header; install h5py and re-save it") from exc
-    except (ValueError, TypeError, OSError, EOFError, KeyError) as exc:
+    except (ValueError, TypeError, OSError, EOFError, KeyError, MatReadError) as exc:
         raise RecordingError(f"{src}: not a readable MAT file (truncated or corrupt?): {exc}") from exc
     data: dict[str, Any] = {}
     for key, v in raw.items():

@@ -1,0 +1,122 @@
+"""Hostile and odd lab files through the command line: one line, the right exit status, inputs intact.
+
+Each case was a traceback or a lost input before; the test runs the command as a user types it and
+checks the exit status, that stderr's last line is the one error line (no "Traceback"), that no
+output was left, and that every input file is byte for byte what it was.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+FS = 1000.0
+T = np.arange(5000) / FS
+A = 1 + 0.1 * np.sin(2 * np.pi * 3 * T)
+B = 0.8 + 0.1 * np.sin(2 * np.pi * 3 * T - 1)
+X = ["--probe-x-m", "0.06,0.16"]
+
+
+def _granchute(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "granchute", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=120)
+
+
+def _digest(paths: list[Path]) -> dict[Path, str]:
+    return {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in paths if p.is_file()}
+
+
+def _empty_mat(d: Path) -> list[str]:
+    (d / "e.mat").write_bytes(b"")
+    return ["analyze", "e.mat", *X]
+
+
+def _h5_with(link: str):
+    def make(d: Path) -> list[str]:
+        h5py = pytest.importorskip("h5py", reason="HDF5 files need h5py: pip install 'granchute[io]'")
+        with h5py.File(d / "x.h5", "w") as f:
+            f["ch0"] = A
+            f["ch1"] = h5py.ExternalLink("other.h5", "/ch1") if link == "external" else h5py.SoftLink("/nowhere")
+            f.attrs["sample_rate"] = FS
+        return ["analyze", "x.h5", "--channels", "/ch0,/ch1", *X]
+    return make
+
+
+def _huge_field_csv(d: Path) -> list[str]:
+    (d / "big.csv").write_text("time,p0,p1," + "x" * 300_000 + "\n")
+    return ["analyze", "big.csv", *X]
+
+
+def _profile(text: bytes):
+    def make(d: Path) -> list[str]:
+        np.savez(d / "run.npz", intensity=np.vstack([A, B]), fs_hz=FS, probe_x_m=[0.06, 0.16], dark_counts=0.0)
+        (d / "p.toml").write_bytes(text)
+        return ["analyze", "run.npz", "--lab", "p.toml"]
+    return make
+
+
+def _analyze_onto_input(d: Path) -> list[str]:
+    np.savez(d / "run.npz", intensity=np.vstack([A, B]), fs_hz=FS, probe_x_m=[0.06, 0.16], dark_counts=0.0)
+    return ["analyze", "run.npz", "-o", "run.npz"]
+
+
+def _calibrate_onto_input(d: Path) -> list[str]:
+    (d / "tab.csv").write_text("h_mm,p0,p1\n2,1.22,1.2\n4,0.71,0.70\n6,0.4,0.41\n8,0.24,0.235\n")
+    return ["calibrate", "tab.csv", "-o", "tab.csv", "--force"]
+
+
+def _convert_empty_mat(d: Path) -> list[str]:
+    (d / "e.mat").write_bytes(b"")
+    return ["convert", "e.mat", "out.npz", *X]
+
+
+CASES = {
+    "empty-mat": (_empty_mat, 1, "not a readable MAT file"),
+    "convert-empty-mat": (_convert_empty_mat, 1, "not a readable MAT file"),
+    "h5-external-link": (_h5_with("external"), 1, "external link"),
+    "h5-dangling-soft-link": (_h5_with("soft"), 1, "does not hold"),
+    "csv-huge-field": (_huge_field_csv, 1, "cannot be split into CSV fields"),
+    "profile-wrong-types": (_profile(b'channels = 5\nprobe_x_m = "abc"\n'), 1, "channels = 5"),
+    "profile-not-utf8": (_profile(b"\xff\xfebin"), 1, "not valid TOML"),
+    "analyze-o-onto-its-input": (_analyze_onto_input, 2, "never overwrites an input"),
+    "calibrate-o-onto-its-input": (_calibrate_onto_input, 2, "never overwrites an input"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_a_hostile_input_is_one_line_and_loses_nothing(name, tmp_path):
+    make, status, words = CASES[name]
+    args = make(tmp_path)
+    before = _digest(sorted(tmp_path.iterdir()))
+    out = _granchute(*args, cwd=tmp_path)
+    assert out.returncode == status, out.stderr
+    assert "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert words in last and "internal error" not in last, out.stderr
+    assert status == 2 or len(out.stderr.strip().splitlines()) == 1, out.stderr  # usage errors add the usage
+    assert _digest(sorted(p for p in tmp_path.iterdir() if p in before)) == before  # inputs intact
+    assert not (tmp_path / "out.npz").exists()
+
+
+def test_an_unplanned_exception_is_one_line_with_the_way_to_the_traceback(monkeypatch, capsys):
+    """Whatever escapes the planned errors is still one line, exit 1, and says how to see the traceback."""
+    from granchute import cli
+    from granchute.cli import Command
+
+    def add(p):
+        return None
+
+    def boom(args):
+        raise TypeError("an unplanned failure")
+
+    monkeypatch.setattr(cli, "COMMANDS", [*cli.COMMANDS, Command("boom", "fails", add, boom)])
+    assert cli.main(["boom"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "internal error (TypeError: an unplanned failure)" in err[0] and "--debug" in err[0]
+    with pytest.raises(TypeError):
+        cli.main(["boom", "--debug"])
