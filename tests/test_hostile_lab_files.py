@@ -88,6 +88,22 @@ CASES = {
 }
 
 
+def _bad_flag(*flag: str):
+    def make(d: Path) -> list[str]:
+        np.savez(d / "run.npz", intensity=np.vstack([A, B]), fs_hz=FS, probe_x_m=[0.06, 0.16], dark_counts=0.0)
+        return ["analyze", "run.npz", *flag]
+    return make
+
+
+CASES.update({
+    "dark-counts-nan": (_bad_flag("--dark-counts", "nan"), 2, "--dark-counts"),
+    "dark-counts-empty": (_bad_flag("--dark-counts", ","), 2, "--dark-counts"),
+    "fs-hz-zero": (_bad_flag("--fs-hz", "0"), 2, "--fs-hz"),
+    "la-mm-negative": (_bad_flag("--la-mm", "-1"), 2, "--la-mm"),
+    "probe-x-nan": (_bad_flag("--probe-x-m", "0.06,nan"), 2, "--probe-x-m"),
+})
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_a_hostile_input_is_one_line_and_loses_nothing(name, tmp_path):
     make, status, words = CASES[name]

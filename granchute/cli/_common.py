@@ -64,6 +64,29 @@ def float_list(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from exc
 
 
+def finite_list(text: str) -> list[float]:
+    """Parse ``"1,2.5,3"`` into at least one finite float (argparse type: NaN, inf or nothing is a usage error)."""
+    import math
+
+    vals = float_list(text)
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r}: give finite numbers, comma-separated (e.g. 0.06,0.66)")
+    return vals
+
+
+def positive(text: str) -> float:
+    """Parse a finite number > 0 (argparse type)."""
+    import math
+
+    try:
+        v = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from exc
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a finite number > 0")
+    return v
+
+
 def print_json(obj: Any) -> None:
     """One JSON document on stdout; never NaN or Infinity tokens."""
     import json
@@ -200,13 +223,13 @@ def add_input_arguments(parser: argparse.ArgumentParser) -> None:
                                                        "(probes along its short axis)")
     g.add_argument("--time-column", metavar="NAME", help="CSV time column: never a probe; gives fs if none is given")
     g.add_argument("--skip-rows", type=_rows, metavar="N", help="CSV lines before the header row")
-    g.add_argument("--probe-x-m", type=float_list, metavar="X1,X2,...", help="probe positions [m]")
-    g.add_argument("--fs-hz", type=float, help="sampling rate [Hz] (for files without one)")
-    g.add_argument("--la-mm", type=float, help="attenuation length L_a [mm] (else from the file or its material)")
-    g.add_argument("--forcing-hz", type=float, help="forcing frequency [Hz] (else from the file, else estimated)")
+    g.add_argument("--probe-x-m", type=finite_list, metavar="X1,X2,...", help="probe positions [m]")
+    g.add_argument("--fs-hz", type=positive, help="sampling rate [Hz] (for files without one)")
+    g.add_argument("--la-mm", type=positive, help="attenuation length L_a [mm] (else from the file or its material)")
+    g.add_argument("--forcing-hz", type=positive, help="forcing frequency [Hz] (else from the file, else estimated)")
     g.add_argument("--adc-range-v", type=_range, metavar="MIN,MAX",
                    help="ADC limits in the file's unit; samples at or beyond them are masked")
-    g.add_argument("--dark-counts", type=float_list, metavar="D[,D2,...]",
+    g.add_argument("--dark-counts", type=finite_list, metavar="D[,D2,...]",
                    help="dark level in the file's unit (counts or volts), one or one per probe")
     g.add_argument("--dark-file", metavar="FILE", help="lamp-off recording: its per-channel mean is the dark level")
     g.add_argument("--lab", metavar="PROFILE.toml", help="lab profile: the lab's standing values")
