@@ -143,19 +143,26 @@ class FlatTopTracker:
         self._zeros = np.zeros(n_probes, dtype=np.int64)  # shared by the light pieces; never written
         self._no_next = {True: np.full(n_probes, -np.inf), False: np.full(n_probes, np.inf)}
 
-    def update(self, raw: NDArray[Any], bad: NDArray[np.bool_] | None) -> None:
-        """Record one piece (n_probes, m) of counts, m a multiple of the block; ``bad`` = already masked."""
-        self.top.append(self._side(raw, bad, top=True))
-        self.bottom.append(self._side(raw, bad, top=False))
+    def update(self, raw: NDArray[Any], bad: NDArray[np.bool_] | None,
+               extremes: tuple[NDArray[Any], NDArray[Any]] | None = None) -> None:
+        """Record one piece (n_probes, m) of counts, m a multiple of the block; ``bad`` = already masked.
 
-    def _side(self, raw: NDArray[Any], bad: NDArray[np.bool_] | None, *, top: bool) -> _Side:
+        ``extremes``: each probe's (max, min) of the piece when the caller has them already.
+        """
+        top_v, bottom_v = extremes if extremes is not None else (None, None)
+        self.top.append(self._side(raw, bad, top=True, v_all=top_v))
+        self.bottom.append(self._side(raw, bad, top=False, v_all=bottom_v))
+
+    def _side(self, raw: NDArray[Any], bad: NDArray[np.bool_] | None, *, top: bool,
+              v_all: NDArray[Any] | None = None) -> _Side:
         P, m = raw.shape
         sign = 1.0 if top else -1.0
         ext, cand = self._extreme[top], self._candidate[top]
         if bad is None:  # the common case: one reduction for every probe, and most pieces stop here
-            v_all = (raw.max(axis=1) if top else raw.min(axis=1)).astype(np.float64)
-            if np.all(sign * v_all < cand):
-                return _Side(v_all, self._zeros, self._no_next[top], self._zeros, self._zeros, None)
+            v = (raw.max(axis=1) if top else raw.min(axis=1)) if v_all is None else v_all
+            v64 = np.asarray(v, dtype=np.float64)
+            if np.all(sign * v64 < cand):
+                return _Side(v64, self._zeros, self._no_next[top], self._zeros, self._zeros, None)
         val = np.empty(P)
         nval = np.zeros(P, dtype=np.int64)
         nxt = np.full(P, -np.inf if top else np.inf)

@@ -516,10 +516,13 @@ def _block_sums(
     b = ones.size
     integer = raw.dtype.kind in "iu"
     satmask = None
+    # each probe's extremes, taken once: the ADC-limit test, the non-positive test and the flat tops use them
+    rmin = raw.min(axis=1)
+    rmax = raw.max(axis=1) if (flat is not None or adc_max_counts is not None) else None
     if adc_max_counts is not None or adc_min_counts is not None:
         hi = adc_max_counts if adc_max_counts is not None else np.inf
         lo = adc_min_counts if adc_min_counts is not None else -np.inf
-        if raw.max() >= hi or raw.min() <= lo:
+        if (rmax is not None and rmax.max() >= hi) or rmin.min() <= lo:
             satmask = (raw >= hi) | (raw <= lo)
             sat += satmask.sum(axis=1)
     if dark is not None:
@@ -530,7 +533,7 @@ def _block_sums(
         # x = fl(raw) - fl(dark) is exact in sign (IEEE subtraction is zero only for equal
         # operands), so x <= 0 exactly where raw <= dark: test the narrow counts instead.
         thr = dark[:, 0] if dark is not None else 0
-        any_nonpos = bool(np.any(raw.min(axis=1) <= thr))
+        any_nonpos = bool(np.any(rmin <= thr))
     else:
         any_nonpos = bool(x.min() <= 0)
     bad = satmask
@@ -546,7 +549,8 @@ def _block_sums(
         nonpos += cnt
         bad = npmask if bad is None else (bad | npmask)
     if flat is not None:
-        flat.update(raw, bad)
+        assert rmax is not None
+        flat.update(raw, bad, extremes=(rmax, rmin))
     g = None
     masked = False
     if bad is not None and bad.any():
