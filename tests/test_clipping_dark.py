@@ -229,3 +229,65 @@ def test_flat_top_shortcut_decides_as_the_full_bookkeeping(seed):
         if a is not None and b is not None:
             np.testing.assert_array_equal(a[0], b[0])
             np.testing.assert_array_equal(a[1], b[1])
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_flat_tops_by_segments_book_as_sample_by_sample(seed):
+    """The segment shortcut (a piece without masked samples is read only where its extremes lie)
+    books every piece as the sample-by-sample bookkeeping does, runs across segment edges included.
+
+    Pieces of random whole-block lengths (segments that do not divide them), clipped at a level the
+    noise also reaches, clipped in runs that straddle segment edges, or not clipped; the reference
+    tracker is fed an all-False mask, which takes the sample-by-sample path.
+    """
+    from granchute.signal._clipping import FlatTopTracker
+
+    rng = np.random.default_rng(100 + seed)
+    P, block = 3, int(rng.choice([1, 7, 50]))
+    fast, full = FlatTopTracker(P, block), FlatTopTracker(P, block)
+    level = rng.choice([1500, 1990, 5000])
+    n_read = 0
+    for i in range(12):
+        m = block * int(rng.integers(1, 3 * fast.segment // block + 2))
+        x = rng.normal(0, 5, (P, m)) + 2000 * np.sin(np.arange(m) * 2 * np.pi / rng.uniform(300, 9000) + i)
+        x[0] = np.minimum(x[0], level)
+        x[2] = np.maximum(x[2], -1500)
+        e = fast.segment * (1 + np.arange(m // fast.segment))  # a clipped run across every segment edge
+        for k in e[e < m - 3]:
+            x[1, k - 3:k + 3] = x[1].max() + 1
+        raw = np.round(x).astype(np.int16)
+        n_read += m
+        fast.update(raw, None)
+        full.update(raw, np.zeros(raw.shape, dtype=bool))
+        for side in (True, False):
+            a, b = getattr(fast, "top" if side else "bottom")[-1], getattr(full, "top" if side else "bottom")[-1]
+            np.testing.assert_array_equal(a.value, b.value)
+            np.testing.assert_array_equal(a.n_value, b.n_value)
+            np.testing.assert_array_equal(a.n_runs, b.n_runs)
+            booked = a.n_value > 0  # the shortcut leaves the next level of a light piece unbooked
+            np.testing.assert_array_equal(a.next_value[booked], b.next_value[booked])
+            np.testing.assert_array_equal(a.n_next[booked], b.n_next[booked])
+    (c_fast, t_fast), (c_full, t_full) = fast.finish(n_read, None), full.finish(n_read, None)
+    assert t_fast == t_full and any(t.probe == 2 for t in t_full)
+    for a, b in zip(c_fast, c_full, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None and b is not None:
+            np.testing.assert_array_equal(a[0], b[0])
+            np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_short_runs_in_separate_segments_are_not_joined():
+    """Two 2-sample stretches at the extreme, at the end of one segment and the start of a
+    non-adjacent one, are two short runs (not one of 4) for the segment shortcut too."""
+    from granchute.signal._clipping import FlatTopTracker
+
+    fast, full = FlatTopTracker(1, 1), FlatTopTracker(1, 1)
+    L = fast.segment
+    x = np.zeros((1, 4 * L), dtype=np.int16)
+    x[0, ::2] = 1  # a level below the top, everywhere
+    x[0, L - 2:L] = 9
+    x[0, 2 * L:2 * L + 2] = 9
+    fast.update(x, None)
+    full.update(x, np.zeros(x.shape, dtype=bool))
+    assert full.top[0].n_runs[0] == 0 and fast.top[0].n_runs[0] == 0
+    assert fast.top[0].n_value[0] == full.top[0].n_value[0] == 4

@@ -102,15 +102,68 @@ class _Side(NamedTuple):
     every sample of the piece is masked."""
 
 
-def _runs_at_least(eq: NDArray[np.bool_], r: int) -> NDArray[np.bool_]:
-    """Where ``eq`` is True inside runs of at least ``r`` consecutive Trues."""
-    d = np.diff(np.concatenate([[0], eq.view(np.int8), [0]]))
+_SEGMENT_SAMPLES = 3200
+"""Target length of the segments whose extremes locate a piece's extreme value [samples]: long
+enough that their reduction costs little more than the piece's own, short enough that a piece's
+extreme lies in few of them."""
+
+
+def _contiguous(segments: NDArray[np.int64], edges: NDArray[np.int64]) -> list[tuple[int, int]]:
+    """Sample ranges [a, z) covering runs of consecutive segment indices (segment i spans
+    ``edges[i]:edges[i + 1]``)."""
+    if segments.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(segments) != 1) + 1
+    starts = np.concatenate([segments[:1], segments[cut]])
+    ends = np.concatenate([segments[cut - 1], segments[-1:]]) + 1
+    return [(int(edges[a]), int(edges[z])) for a, z in zip(starts, ends, strict=True)]
+
+
+class Segments(NamedTuple):
+    """Extremes of a piece's segments (see :meth:`FlatTopTracker.segment_extremes`)."""
+
+    max: NDArray[Any]
+    """Maximum per probe and segment, shape (n_probes, n_segments)."""
+    min: NDArray[Any]
+    """Minimum per probe and segment."""
+    edges: NDArray[np.int64]
+    """Segment i spans samples ``edges[i]:edges[i + 1]`` of the piece (whole blocks)."""
+
+    @staticmethod
+    def join(parts: list[Segments], offsets: list[int]) -> Segments:
+        """The segments of consecutive pieces starting at ``offsets``, as one piece's."""
+        if len(parts) == 1 and offsets[0] == 0:
+            return parts[0]
+        edges = np.concatenate([parts[0].edges[:1] + offsets[0]]
+                               + [s.edges[1:] + o for s, o in zip(parts, offsets, strict=True)])
+        return Segments(np.concatenate([s.max for s in parts], axis=1),
+                        np.concatenate([s.min for s in parts], axis=1), edges)
+
+
+def _run_samples(eq: NDArray[np.bool_], breaks: NDArray[np.int64] | None = None) -> int:
+    """Samples of ``eq`` in runs of at least :data:`FLAT_MIN_RUN` Trues.
+
+    ``breaks``: indices where an independent stretch starts (a run never spans one).
+    """
+    d = np.diff(np.concatenate(([0], eq.view(np.int8), [0])))
     starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-    keep = (ends - starts) >= r
-    out = np.zeros(eq.size + 1, dtype=np.int32)
-    np.add.at(out, starts[keep], 1)
-    np.add.at(out, ends[keep], -1)
-    return np.cumsum(out[:-1]) > 0
+    if breaks is not None:
+        k = breaks[breaks > 0]
+        k = k[eq[k] & eq[k - 1]]
+        if k.size:
+            starts, ends = np.sort(np.concatenate([starts, k])), np.sort(np.concatenate([ends, k]))
+    lengths = ends - starts
+    return int(lengths[lengths >= FLAT_MIN_RUN].sum())
+
+
+def _gather(row: NDArray[Any], ranges: list[tuple[int, int]]) -> tuple[NDArray[Any], NDArray[np.int64]]:
+    """The samples of ``row`` in ``ranges``, joined, and where each range starts in the result."""
+    if len(ranges) == 1:
+        a, z = ranges[0]
+        return row[a:z], np.zeros(1, dtype=np.int64)
+    lengths = np.array([z - a for a, z in ranges], dtype=np.int64)
+    starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    return np.concatenate([row[a:z] for a, z in ranges]), starts
 
 
 class FlatTopTracker:
@@ -130,6 +183,9 @@ class FlatTopTracker:
     def __init__(self, n_probes: int, block: int) -> None:
         self.n_probes = n_probes
         self.block = block
+        self.segment = block * max(1, _SEGMENT_SAMPLES // block)
+        """Samples per segment of :meth:`segment_extremes` (whole blocks)."""
+        self._edge_cache: dict[int, NDArray[np.int64]] = {}
         self.top: list[_Side] = []
         self.bottom: list[_Side] = []
         # Running state per side (top, bottom), as "higher is more extreme" values: the extreme so far,
@@ -143,26 +199,117 @@ class FlatTopTracker:
         self._zeros = np.zeros(n_probes, dtype=np.int64)  # shared by the light pieces; never written
         self._no_next = {True: np.full(n_probes, -np.inf), False: np.full(n_probes, np.inf)}
 
+    def segment_extremes(self, raw: NDArray[Any]) -> Segments:
+        """Each probe's max and min over segments of about :data:`_SEGMENT_SAMPLES` whole blocks.
+
+        One reduction over long rows, about as fast as the piece's own max and min (which are the
+        extremes of these).
+        """
+        P, m = raw.shape
+        L = self.segment
+        full = (m // L) * L
+        if full == m:  # the common case: whole segments
+            r = raw.reshape(P, -1, L)
+            return Segments(r.max(axis=2), r.min(axis=2), self._edges(m))
+        parts_max, parts_min = [], []
+        if full:
+            r = raw[:, :full].reshape(P, -1, L)
+            parts_max.append(r.max(axis=2))
+            parts_min.append(r.min(axis=2))
+        parts_max.append(raw[:, full:].max(axis=1, keepdims=True))
+        parts_min.append(raw[:, full:].min(axis=1, keepdims=True))
+        return Segments(np.concatenate(parts_max, axis=1), np.concatenate(parts_min, axis=1), self._edges(m))
+
+    def _edges(self, m: int) -> NDArray[np.int64]:
+        """Segment edges of a piece of ``m`` samples (cached: pieces mostly share one length)."""
+        e = self._edge_cache.get(m)
+        if e is None:
+            e = np.append(np.arange(0, m, self.segment, dtype=np.int64), m)
+            self._edge_cache[m] = e
+        return e
+
     def update(self, raw: NDArray[Any], bad: NDArray[np.bool_] | None,
-               extremes: tuple[NDArray[Any], NDArray[Any]] | None = None) -> None:
+               segments: Segments | None = None) -> None:
         """Record one piece (n_probes, m) of counts, m a multiple of the block; ``bad`` = already masked.
 
-        ``extremes``: each probe's (max, min) of the piece when the caller has them already.
+        ``segments``: the piece's :meth:`segment_extremes` when the caller has them already (the
+        segments of consecutive sub-pieces may be joined, edges shifted).
         """
-        top_v, bottom_v = extremes if extremes is not None else (None, None)
-        self.top.append(self._side(raw, bad, top=True, v_all=top_v))
-        self.bottom.append(self._side(raw, bad, top=False, v_all=bottom_v))
+        if bad is None:
+            seg = segments if segments is not None else self.segment_extremes(raw)
+            self.top.append(self._side_by_segments(raw, seg.max, seg.edges, top=True))
+            self.bottom.append(self._side_by_segments(raw, seg.min, seg.edges, top=False))
+        else:
+            self.top.append(self._side(raw, bad, top=True))
+            self.bottom.append(self._side(raw, bad, top=False))
 
-    def _side(self, raw: NDArray[Any], bad: NDArray[np.bool_] | None, *, top: bool,
-              v_all: NDArray[Any] | None = None) -> _Side:
+    def _side_by_segments(self, raw: NDArray[Any], seg_ext: NDArray[Any], edges: NDArray[np.int64], *,
+                          top: bool) -> _Side:
+        """:meth:`_side` for a piece without masked samples, reading only the segments that hold the
+        piece's extreme (and its next level): the same numbers, without a pass over the whole piece."""
+        P, m = raw.shape
+        b = self.block
+        sign = 1.0 if top else -1.0
+        ext, cand = self._extreme[top], self._candidate[top]
+        v64 = np.asarray(seg_ext.max(axis=1) if top else seg_ext.min(axis=1), dtype=np.float64)
+        if np.all(sign * v64 < cand):  # most pieces stop here
+            return _Side(v64, self._zeros, self._no_next[top], self._zeros, self._zeros, None)
+        nval = np.zeros(P, dtype=np.int64)
+        nxt = self._no_next[top].copy()
+        nnxt = np.zeros(P, dtype=np.int64)
+        nruns = np.zeros(P, dtype=np.int64)
+        blocks: NDArray[np.int32] | None = None
+        dtype = raw.dtype
+        beyond = (np.iinfo(dtype).min if top else np.iinfo(dtype).max) if dtype.kind in "iu" else -sign * np.inf
+        for p in range(P):
+            sv = sign * float(v64[p])
+            if sv < cand[p]:
+                continue
+            v = seg_ext[p].max() if top else seg_ext[p].min()
+            ranges = _contiguous(np.flatnonzero(seg_ext[p] == v), edges)
+            if sv < ext[p]:  # not the channel's extreme: only a candidate for the next level
+                nval[p] = int(np.count_nonzero(_gather(raw[p], ranges)[0] == v))
+                cand[p] = sv
+                continue
+            if sv > ext[p]:
+                cand[p] = max(cand[p], ext[p])
+                ext[p] = sv
+            if blocks is None:
+                blocks = np.zeros((P, m // b), dtype=np.int32)
+            # the next level: the other segments' extremes, and the other values inside v's segments
+            others = seg_ext[p][seg_ext[p] != v]
+            w_best = None
+            if others.size:
+                w_best = others.max() if top else others.min()
+            x, starts = _gather(raw[p], ranges)
+            eq = x == v
+            nval[p] = int(np.count_nonzero(eq))
+            if nval[p] >= FLAT_MIN_RUN:
+                nruns[p] = _run_samples(eq, starts)
+            per_block = eq.reshape(-1, b).sum(axis=1)
+            at = np.concatenate([np.arange(a // b, z // b) for a, z in ranges]) if len(ranges) > 1 else None
+            if at is None:
+                blocks[p, ranges[0][0] // b: ranges[0][1] // b] = per_block
+            else:
+                blocks[p, at] = per_block
+            if nval[p] < x.size:
+                w = np.max(x, where=~eq, initial=beyond) if top else np.min(x, where=~eq, initial=beyond)
+                if w_best is None or sign * float(w) > sign * float(w_best):
+                    w_best = w
+            if w_best is None:
+                continue
+            nxt[p] = float(w_best)
+            cand[p] = max(cand[p], sign * float(w_best))
+            # samples at the next level lie only in segments whose extreme is v or that level
+            at_w = _contiguous(np.flatnonzero((seg_ext[p] == v) | (seg_ext[p] == w_best)), edges)
+            nnxt[p] = int(np.count_nonzero(_gather(raw[p], at_w)[0] == w_best))
+        return _Side(v64, nval, nxt, nnxt, nruns, blocks)
+
+    def _side(self, raw: NDArray[Any], bad: NDArray[np.bool_], *, top: bool) -> _Side:
+        """One side of a piece with masked samples: the full bookkeeping, sample by sample."""
         P, m = raw.shape
         sign = 1.0 if top else -1.0
         ext, cand = self._extreme[top], self._candidate[top]
-        if bad is None:  # the common case: one reduction for every probe, and most pieces stop here
-            v = (raw.max(axis=1) if top else raw.min(axis=1)) if v_all is None else v_all
-            v64 = np.asarray(v, dtype=np.float64)
-            if np.all(sign * v64 < cand):
-                return _Side(v64, self._zeros, self._no_next[top], self._zeros, self._zeros, None)
         val = np.empty(P)
         nval = np.zeros(P, dtype=np.int64)
         nxt = np.full(P, -np.inf if top else np.inf)
@@ -170,7 +317,7 @@ class FlatTopTracker:
         nruns = np.zeros(P, dtype=np.int64)
         blocks: NDArray[np.int32] | None = None
         for p in range(P):
-            row = raw[p] if bad is None else raw[p][~bad[p]]
+            row = raw[p][~bad[p]]
             if row.size == 0:
                 val[p] = -np.inf if top else np.inf
                 continue
@@ -192,11 +339,9 @@ class FlatTopTracker:
                 w = rest.max() if top else rest.min()
                 nxt[p], nnxt[p] = float(w), int(np.count_nonzero(rest == w))
                 cand[p] = max(cand[p], sign * float(w))
-            eq = raw[p] == v
-            if bad is not None:
-                eq &= ~bad[p]
+            eq = (raw[p] == v) & ~bad[p]
             if nval[p] >= FLAT_MIN_RUN:
-                nruns[p] = int(np.count_nonzero(_runs_at_least(eq, FLAT_MIN_RUN)))
+                nruns[p] = _run_samples(eq)
             if blocks is None:
                 blocks = np.zeros((P, m // self.block), dtype=np.int32)
             blocks[p] = eq.reshape(-1, self.block).sum(axis=1)

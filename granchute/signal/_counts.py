@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from granchute._runtime import single_thread_blas
 from granchute.errors import DataQualityWarning, RecordingError
-from granchute.signal._clipping import FlatTopTracker, dark_bias_message, probe_label
+from granchute.signal._clipping import FlatTopTracker, Segments, dark_bias_message, probe_label
 
 if TYPE_CHECKING:  # pragma: no cover
     from granchute.recording import Recording
@@ -145,7 +145,7 @@ class _BlockTotals(NamedTuple):
     goods: list[NDArray[Any] | None]
     """Usable counts per block, per piece (None: all usable)."""
     any_masked: bool
-    """Whether any block lost samples (the flat tops not counted)."""
+    """Whether any block lost samples (the flat tops not counted: they are taken out later)."""
     n_read: int
     n_probes: int
     n_nonpositive: NDArray[np.int64]
@@ -375,21 +375,47 @@ def _sum_blocks(chunks: Iterable[NDArray[Any]], b: int, ftype: type[np.floating[
             if usable == 0:
                 continue
             assert scratch is not None
-            # Work through the chunk in cache-sized pieces: the conversion, the checks and the block
-            # sums then read the float copy from cache, and the counts cross memory only once.
-            for s0 in range(0, usable, sub):
-                r = raw[:, s0:s0 + sub]
-                x = scratch[: r.size].reshape(r.shape)
-                s, g, masked = _block_sums(r, x, dark=dark, ones=ones, sat=sat, nonpos=nonpos,
-                                           adc_min_counts=adc_min_counts, adc_max_counts=adc_max_counts,
-                                           nonpositive=nonpositive, dark_counts=dark_counts, source=source,
-                                           flat=flat)
-                any_masked |= masked
-                sums.append(s)
-                goods.append(g)
+            s, g = _chunk_block_sums(raw, scratch, sub, flat, dark=dark, ones=ones, sat=sat, nonpos=nonpos,
+                                     adc_min_counts=adc_min_counts, adc_max_counts=adc_max_counts,
+                                     nonpositive=nonpositive, dark_counts=dark_counts, source=source)
+            any_masked |= g is not None
+            sums.append(s)
+            goods.append(g)
     if n_probes < 0 or not sums:
         raise RecordingError(f"{source}: no samples to analyse (fewer than block={b} per probe)")
-    return _BlockTotals(sums, goods, any_masked or flat is not None, n_read, n_probes, nonpos, sat, flat)
+    return _BlockTotals(sums, goods, any_masked, n_read, n_probes, nonpos, sat, flat)
+
+
+def _chunk_block_sums(raw: NDArray[Any], scratch: NDArray[Any], sub: int, flat: FlatTopTracker | None,
+                      **checks: Any) -> tuple[NDArray[Any], NDArray[Any] | None]:
+    """Block sums and usable counts (None: all usable) of one chunk (n_probes, m), m whole blocks.
+
+    The chunk is worked through in cache-sized pieces of ``sub`` samples: the conversion, the checks
+    and the block sums then read the float copy from cache, and the counts cross memory only once.
+    The flat-top tracker books the chunk as one piece, from the pieces' segment extremes.
+    """
+    usable = raw.shape[1]
+    parts: list[tuple[NDArray[Any], NDArray[Any] | None, NDArray[np.bool_] | None, Segments | None]] = []
+    for s0 in range(0, usable, sub):
+        r = raw[:, s0:s0 + sub]
+        parts.append(_block_sums(r, scratch[: r.size].reshape(r.shape), flat=flat, **checks))
+    b = checks["ones"].size
+    if flat is not None:
+        offsets = list(range(0, usable, sub))
+        if all(bad is None for _, _, bad, _ in parts):
+            flat.update(raw, None, segments=Segments.join([seg for *_, seg in parts if seg is not None], offsets))
+        else:  # rare: saturated or non-positive samples; the tracker takes the chunk's mask
+            mask = np.zeros(raw.shape, dtype=bool)
+            for o, (_, _, bad, _) in zip(offsets, parts, strict=True):
+                if bad is not None:
+                    mask[:, o:o + bad.shape[1]] = bad
+            flat.update(raw, mask)
+    sums = parts[0][0] if len(parts) == 1 else np.concatenate([s for s, *_ in parts], axis=1)
+    if all(g is None for _, g, _, _ in parts):
+        return sums, None
+    goods = np.concatenate([np.full(s.shape, b, dtype=s.dtype) if g is None else g for s, g, *_ in parts],
+                           axis=1)
+    return sums, goods
 
 
 def _block_means(tot: _BlockTotals, b: int, ftype: type[np.floating[Any]]
@@ -397,7 +423,7 @@ def _block_means(tot: _BlockTotals, b: int, ftype: type[np.floating[Any]]
     """Block means of the usable counts (1 where none is usable), the mask of such blocks, and the
     mean usable count per probe."""
     total = np.concatenate(tot.sums, axis=1)
-    if not tot.any_masked:
+    if all(g is None for g in tot.goods):  # nothing masked, flat tops included
         level = np.sum(total, axis=1, dtype=np.float64) / (b * total.shape[1])
         total /= ftype(b)
         return total, None, level
@@ -477,7 +503,7 @@ def _block_sums(
     dark_counts: Any,
     source: str,
     flat: FlatTopTracker | None = None,
-) -> tuple[NDArray[Any], NDArray[Any] | None, bool]:
+) -> tuple[NDArray[Any], NDArray[Any] | None, NDArray[np.bool_] | None, Segments | None]:
     """Sums of ``ones.size`` consecutive counts minus the dark level, bad samples left out.
 
     Parameters
@@ -501,7 +527,7 @@ def _block_sums(
     source : str
         Name used in messages.
     flat : FlatTopTracker, optional
-        Given the piece and the samples already masked.
+        Tracker of flat tops: the piece's segment extremes are taken for it.
 
     Returns
     -------
@@ -509,16 +535,23 @@ def _block_sums(
         Block sums of the usable dark-corrected counts.
     good : ndarray, shape (n_probes, m // block), or None
         Number of usable counts in each block; None when all are usable.
-    masked : bool
-        Whether any sample was left out.
+    bad : ndarray of bool, shape (n_probes, m), or None
+        The samples left out; None when none is.
+    segments : Segments or None
+        The piece's segment extremes, when ``flat`` is given.
     """
     n_probes = raw.shape[0]
     b = ones.size
     integer = raw.dtype.kind in "iu"
     satmask = None
-    # each probe's extremes, taken once: the ADC-limit test, the non-positive test and the flat tops use them
-    rmin = raw.min(axis=1)
-    rmax = raw.max(axis=1) if (flat is not None or adc_max_counts is not None) else None
+    # each probe's extremes, taken once: the ADC-limit test, the non-positive test and the flat tops
+    # use them (the flat tops by segment, of which the piece's extremes are the extremes)
+    segments = flat.segment_extremes(raw) if flat is not None else None
+    if segments is not None:
+        rmax, rmin = segments[0].max(axis=1), segments[1].min(axis=1)
+    else:
+        rmin = raw.min(axis=1)
+        rmax = raw.max(axis=1) if adc_max_counts is not None else None
     if adc_max_counts is not None or adc_min_counts is not None:
         hi = adc_max_counts if adc_max_counts is not None else np.inf
         lo = adc_min_counts if adc_min_counts is not None else -np.inf
@@ -548,17 +581,14 @@ def _block_sums(
             )
         nonpos += cnt
         bad = npmask if bad is None else (bad | npmask)
-    if flat is not None:
-        assert rmax is not None
-        flat.update(raw, bad, extremes=(rmax, rmin))
     g = None
-    masked = False
     if bad is not None and bad.any():
-        masked = True
         x[bad] = 0
         g = ((~bad).astype(x.dtype).reshape(-1, b) @ ones).reshape(n_probes, -1)
+    else:
+        bad = None
     s = (x.reshape(-1, b) @ ones).reshape(n_probes, -1)
-    return s, g, masked
+    return s, g, bad, segments
 
 
 def _chain_first(first: NDArray[Any], rest: Iterator[NDArray[Any]]) -> Iterator[NDArray[Any]]:
