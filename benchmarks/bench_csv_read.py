@@ -9,14 +9,17 @@ alternating and best of ``--rounds``:
     it, the samples checked (a whole read parses with pandas' pyarrow engine when pyarrow is
     installed, else its C engine);
 (c) :func:`granchute.recording.open_mapped` and its blocks of ``--chunk`` samples, as
-    ``granchute analyze`` reads (rows counted, first and last times read, then pyarrow's
-    streaming reader when installed, else pandas' C engine in chunks);
+    ``granchute analyze`` reads: a file up to ``WHOLE_CSV_BYTES`` (256 MiB) is parsed whole, then
+    handed out in blocks;
+(d) the same, streamed as a larger file would be (``WHOLE_CSV_BYTES = 0``: rows counted, first and
+    last times read, then pyarrow's streaming reader when installed, else pandas' C engine in
+    chunks);
 (b) ``pandas.read_csv(path, skiprows=..., engine="pyarrow")`` and ``to_numpy()``: parsing alone,
     told where the header is.
 
-It prints the three times, the ratios (a)/(b) and (c)/(b) (goal: within 1.5×), the rates in rows
-per second, and the peak traced memory (tracemalloc: numpy's and pyarrow's buffers) of one
-chunked pass against the file size.
+It prints the four times, their ratios to (b) (goal: (c) within 1.5×), the rates in rows per
+second, and the peak traced memory (tracemalloc: numpy's and pyarrow's buffers) of one pass of
+(c) and of (d) against the file size.
 
 Run: ``nice python benchmarks/bench_csv_read.py`` (about a minute on 2 shared cores, most of it
 writing the file).
@@ -60,6 +63,7 @@ def main() -> None:
 
     import pandas as pd
 
+    import granchute.recording._mapping as mapping_module
     from granchute.recording import InputMapping, open_mapped, read_mapped
 
     folder = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_csv_"))
@@ -71,6 +75,15 @@ def main() -> None:
         print(f"wrote {path} ({path.stat().st_size / 2**20:.0f} MiB) in {time.perf_counter() - t0:.1f} s")
     mapping = InputMapping(probe_x_m=(0.1, 0.3))
 
+    whole_bound = mapping_module.WHOLE_CSV_BYTES
+
+    def streamed() -> tuple[int, float]:
+        mapping_module.WHOLE_CSV_BYTES = 0
+        try:
+            return chunked()
+        finally:
+            mapping_module.WHOLE_CSV_BYTES = whole_bound
+
     def chunked() -> tuple[int, float]:
         header, blocks = open_mapped(path, mapping, chunk_samples=args.chunk)
         total, n = 0.0, 0
@@ -80,7 +93,7 @@ def main() -> None:
         assert header.fs_hz == 1e5 and n == header.n_samples == args.rows, (header.fs_hz, n)
         return n, total
 
-    best_g = best_c = best_p = float("inf")
+    best_g = best_c = best_s = best_p = float("inf")
     for _ in range(args.rounds):
         t0 = time.perf_counter()
         rec = read_mapped(path, mapping)
@@ -90,27 +103,35 @@ def main() -> None:
         chunked()
         best_c = min(best_c, time.perf_counter() - t0)
         t0 = time.perf_counter()
+        streamed()
+        best_s = min(best_s, time.perf_counter() - t0)
+        t0 = time.perf_counter()
         arr = pd.read_csv(path, skiprows=HEADER_LINE, engine="pyarrow").to_numpy()
         best_p = min(best_p, time.perf_counter() - t0)
     rec = read_mapped(path, mapping)
     assert rec.intensity.shape == (2, args.rows) and arr.shape == (args.rows, 3)
     assert rec.fs_hz == 1e5, rec.fs_hz
     np.testing.assert_allclose(rec.intensity, arr[:, 1:].T, rtol=1e-15)
-    _n, total = chunked()
-    assert total == float(sum(rec.intensity[0, a:a + args.chunk].sum() for a in range(0, args.rows, args.chunk)))
+    expected = float(sum(rec.intensity[0, a:a + args.chunk].sum() for a in range(0, args.rows, args.chunk)))
+    assert chunked()[1] == expected and streamed()[1] == expected
     del rec, arr
-    tracemalloc.start()
-    chunked()
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
+    peaks = []
+    for fn in (chunked, streamed):
+        tracemalloc.start()
+        fn()
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
     size = path.stat().st_size
     rate = args.rows / 1e6
     print(f"rows: {args.rows:,}, 3 columns (time + 2 probes), {size / 2**20:.0f} MiB, best of {args.rounds}")
     print(f"(a) granchute read_mapped (whole):          {best_g:7.3f} s  ({rate / best_g:.2f} M rows/s)")
-    print(f"(c) granchute open_mapped (chunks of {args.chunk}): {best_c:7.3f} s  ({rate / best_c:.2f} M rows/s)")
+    print(f"(c) granchute open_mapped (blocks of {args.chunk}): {best_c:7.3f} s  ({rate / best_c:.2f} M rows/s)")
+    print(f"(d) the same, streamed:                     {best_s:7.3f} s  ({rate / best_s:.2f} M rows/s)")
     print(f"(b) pandas.read_csv(engine='pyarrow'):      {best_p:7.3f} s  ({rate / best_p:.2f} M rows/s)")
-    print(f"ratio (a)/(b): {best_g / best_p:.2f}, (c)/(b): {best_c / best_p:.2f}  (goal <= 1.5)")
-    print(f"chunked read, peak traced memory: {peak / 2**20:.1f} MiB = {peak / size:.3f} × the file size")
+    print(f"ratios to (b): (a) {best_g / best_p:.2f}, (c) {best_c / best_p:.2f} (goal <= 1.5), "
+          f"(d) {best_s / best_p:.2f}")
+    for name, peak in zip(("(c)", "(d)"), peaks, strict=True):
+        print(f"{name} peak traced memory: {peak / 2**20:.1f} MiB = {peak / size:.3f} × the file size")
 
 if __name__ == "__main__":
     main()

@@ -28,6 +28,15 @@ X = (0.06, 0.16, 0.36)
 F0 = 20.0
 
 
+
+@pytest.fixture(autouse=True)
+def _stream_every_csv(monkeypatch):
+    """open_mapped parses small CSVs whole; these tests are about the streamed blocks."""
+    import granchute.recording._mapping as mapping
+
+    monkeypatch.setattr(mapping, "WHOLE_CSV_BYTES", 0)
+
+
 def _need(module: str) -> None:
     pytest.importorskip(module, reason=f"{module} (the optional extra 'io') is not installed")
 
@@ -536,3 +545,36 @@ def test_csv_chunks_through_pyarrow_have_bounded_memory(tmp_path):
     tracemalloc.stop()
     assert n == hdr.n_samples == rows
     assert peak < size / 5, (peak, size)  # 4 MiB blocks of text and of 65536 rows, not the file
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_small_csv_read_whole_gives_the_streamed_samples_and_header(tmp_path, monkeypatch, native):
+    """Below WHOLE_CSV_BYTES, open_mapped parses the CSV whole: the same header fields and the same
+    samples, bit for bit, as the streamed blocks of a larger file."""
+    import granchute.recording._mapping as mapping
+    from granchute.recording import open_mapped
+
+    rng = np.random.default_rng(3)
+    volts = 2.0 + 0.1 * rng.standard_normal((2, 5000))
+    if native:
+        from granchute.recording import Recording, write_recording
+
+        path = write_recording(Recording(intensity=volts, fs_hz=1e5, probe_x_m=np.array([0.1, 0.7])),
+                               tmp_path / "native.csv")
+        m = InputMapping()
+    else:
+        path = _write_scope_csv(tmp_path / "scope.csv", np.vstack([volts, volts[:1]]))
+        m = InputMapping(channels=("Channel A", "Channel B"), probe_x_m=(0.1, 0.7))
+
+    def read(bound):
+        monkeypatch.setattr(mapping, "WHOLE_CSV_BYTES", bound)
+        hdr, it = open_mapped(path, m, chunk_samples=1234)
+        parts = list(it)
+        return hdr, [s for s, _ in parts], np.concatenate([b for _, b in parts], axis=1)
+
+    (h_whole, s_whole, whole), (h_stream, s_stream, streamed) = read(1 << 30), read(0)
+    np.testing.assert_array_equal(whole, streamed)
+    assert s_whole == s_stream
+    for key in ("n_probes", "n_samples", "dtype", "fs_hz", "t0_s"):
+        assert getattr(h_whole, key) == getattr(h_stream, key), key
+    np.testing.assert_array_equal(h_whole.probe_x_m, h_stream.probe_x_m)

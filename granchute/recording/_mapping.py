@@ -409,9 +409,29 @@ def open_mapped(path: str | Path, flags: InputMapping = _EMPTY, profile: InputMa
     """:func:`mapped_header` and :func:`iter_mapped_chunks` of one file, mapped once (a dark file read once)."""
     if not (isinstance(chunk_samples, int | np.integer) and chunk_samples > 0):
         raise OptionError(f"chunk_samples={chunk_samples!r} must be a positive integer (e.g. 1 << 20)")
+    p = Path(path)
+    if p.suffix.lower() == ".csv" and p.is_file() and p.stat().st_size <= WHOLE_CSV_BYTES:
+        # Parsed whole (on every core when pyarrow is installed): no counting pass, no streaming
+        # reader; the same samples as the streamed blocks (tests/test_mapping.py).
+        rec = read_mapped(path, flags, profile)
+        dtype = rec.intensity.dtype
+        placeholder = np.broadcast_to(np.zeros((), dtype=dtype), rec.intensity.shape)
+        header = RecordingHeader(n_probes=rec.n_probes, n_samples=rec.n_samples, dtype=dtype, format=".csv",
+                                 meta=replace(rec, intensity=placeholder))
+        return header, _slices(rec.intensity, int(chunk_samples))
     plan = _plan(path, flags, profile)
     header = _header(plan)
     return header, _chunks(plan, header, int(chunk_samples))
+
+
+WHOLE_CSV_BYTES = 256 << 20
+"""CSV files up to this size [bytes] are parsed whole by :func:`open_mapped` (memory about twice the
+file's size), larger ones streamed in blocks (memory bounded by the block size)."""
+
+
+def _slices(intensity: NDArray[Any], chunk_samples: int) -> Iterator[tuple[int, NDArray[Any]]]:
+    for start in range(0, intensity.shape[1], chunk_samples):
+        yield start, intensity[:, start:start + chunk_samples]
 
 
 def mapping_fields() -> tuple[str, ...]:
