@@ -6,6 +6,11 @@ form a Cartesian product: ``theta_deg``, ``froude`` or ``h_mm`` set ``[flow]``, 
 values given to :meth:`granchute.scene.Scene.with_overrides`. A run's seed is derived from the base
 seed and the run's index with ``numpy.random.SeedSequence``, so a resumed or distributed campaign
 gives the same numbers.
+
+An optional ``[linearity]`` table (``amplitude_factor`` or ``second_amplitude_mm``) repeats every run
+at a second forcing amplitude. The repeats are indexed after every run of the product (which keeps
+its indices and seeds), each on its own frequency chain; the reduction compares the two growth rates
+of each point (:func:`granchute.campaign.fundamental_rows`).
 """
 
 from __future__ import annotations
@@ -23,10 +28,13 @@ import numpy as np
 from granchute._fileio import load_toml
 from granchute.errors import SceneError
 
-__all__ = ["SWEEP_KEYS", "Campaign", "RunSpec", "load_campaign", "run_seed"]
+__all__ = ["LINEARITY_KEYS", "SWEEP_KEYS", "Campaign", "RunSpec", "load_campaign", "run_seed"]
 
 SWEEP_KEYS = ("theta_deg", "froude", "h_mm", "frequency_hz")
 """Keys a ``[sweep]`` may list (each a key of :meth:`granchute.scene.Scene.with_overrides`)."""
+
+LINEARITY_KEYS = ("amplitude_factor", "second_amplitude_mm")
+"""Keys of a ``[linearity]`` table: exactly one, the second forcing amplitude as a factor or in mm."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +57,8 @@ class RunSpec:
         Seed of this run, derived from the base seed and the index.
     scene : dict
         The complete scene tables of this run (:meth:`granchute.scene.Scene.to_dict`).
+    linearity_repeat : bool
+        True for a repeat of a sweep point at the ``[linearity]`` amplitude.
     """
 
     index: int
@@ -59,6 +69,7 @@ class RunSpec:
     frequency_hz: float
     seed: int
     scene: dict[str, Any] = field(hash=False, compare=False)
+    linearity_repeat: bool = False
 
 
 def run_seed(base_seed: int, index: int) -> int:
@@ -76,14 +87,20 @@ class Campaign:
         Scene tables (``flow``, ``forcing``, ``probes``, ``record``, optional ``detector``).
     sweep : dict
         Lists keyed by ``theta_deg``, ``froude`` or ``h_mm``, and ``frequency_hz``.
+    linearity : dict
+        The ``[linearity]`` table (empty: no second amplitude).
     """
 
     base: dict[str, Any]
     sweep: dict[str, list[float]]
+    linearity: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (stored in OUTDIR/campaign.json, compared on resume)."""
-        return {"base": self.base, "sweep": self.sweep}
+        doc: dict[str, Any] = {"base": self.base, "sweep": self.sweep}
+        if self.linearity:
+            doc["linearity"] = self.linearity
+        return doc
 
     @property
     def base_seed(self) -> int:
@@ -132,7 +149,42 @@ class Campaign:
                                froude=flow if flow_key == "froude" else None,
                                h_mm=flow if flow_key == "h_mm" else None, frequency_hz=freq, seed=seed,
                                scene=scene.to_dict()))
+        return out + self._linearity_repeats(out)
+
+    def _linearity_repeats(self, specs: list[RunSpec]) -> list[RunSpec]:
+        """Every run again at the ``[linearity]`` amplitude, indexed after the product, one chain per flow."""
+        from granchute.scene import load_scene
+
+        if not self.linearity:
+            return []
+        base_mm = load_scene(specs[0].scene).amplitude_m * 1e3
+        amp_mm = self.linearity.get("second_amplitude_mm", base_mm * self.linearity.get("amplitude_factor", 1.0))
+        if math.isclose(amp_mm, base_mm, rel_tol=1e-9):
+            raise SceneError(f"[linearity] gives the base amplitude {base_mm:g} mm again: choose another amplitude")
+        out = []
+        for s in specs:
+            index, seed = len(specs) + s.index, run_seed(self.base_seed, len(specs) + s.index)
+            try:
+                scene = load_scene(s.scene).with_overrides(amplitude_mm=amp_mm, seed=seed)
+            except SceneError as exc:
+                raise SceneError(f"[linearity] amplitude {amp_mm:g} mm, run {index}: {exc}") from exc
+            out.append(RunSpec(index=index, flow_key=(*s.flow_key, amp_mm), theta_deg=s.theta_deg, froude=s.froude,
+                               h_mm=s.h_mm, frequency_hz=s.frequency_hz, seed=seed, scene=scene.to_dict(),
+                               linearity_repeat=True))
         return out
+
+
+def _linearity_table(table: Any, where: str) -> dict[str, float]:
+    """The ``[linearity]`` table: one positive, finite second amplitude (factor or mm)."""
+    if not isinstance(table, Mapping):
+        raise SceneError(f"{where}: [linearity] must be a table, e.g. [linearity] amplitude_factor = 0.5")
+    keys = sorted(table)
+    if len(keys) != 1 or keys[0] not in LINEARITY_KEYS:
+        raise SceneError(f"{where}: [linearity] takes exactly one of {list(LINEARITY_KEYS)}, not {keys}")
+    value = table[keys[0]]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+        raise SceneError(f"{where}: [linearity] {keys[0]} = {value!r} must be a positive number")
+    return {keys[0]: float(value)}
 
 
 def _check_finite(obj: Any, path: str, where: str) -> None:
@@ -182,7 +234,12 @@ def load_campaign(source: str | Path | Mapping[str, Any]) -> Campaign:
         raise SceneError(f"{where}: no [base] table (the scene used for every run)")
     clean = _sweep_lists(doc.get("sweep", {}), where)
     _check_finite(doc["base"], "base", where)
-    extra = sorted(set(doc) - {"base", "sweep"})
+    extra = sorted(set(doc) - {"base", "sweep", "linearity"})
     if extra:
-        raise SceneError(f"{where}: unknown top-level tables {extra}; a campaign has [base] and [sweep]")
-    return Campaign(base=json.loads(json.dumps(doc["base"])), sweep=clean)
+        raise SceneError(f"{where}: unknown top-level tables {extra}; a campaign has [base], [sweep] and [linearity]")
+    linearity = _linearity_table(doc["linearity"], where) if "linearity" in doc else {}
+    if linearity:  # the reduction pairs runs by (flow, frequency): each point once
+        for key, vals in clean.items():
+            if len(set(vals)) < len(vals):
+                raise SceneError(f"{where}: [sweep] {key} = {vals} lists a value twice; give each once")
+    return Campaign(base=json.loads(json.dumps(doc["base"])), sweep=clean, linearity=linearity)
