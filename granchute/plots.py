@@ -2,6 +2,8 @@
 
 Every function takes plain arrays or DataFrames (the tables granchute writes) and returns a
 ``matplotlib.figure.Figure`` made without pyplot, so nothing global changes and any backend works.
+In a Jupyter kernel each figure is also shown once, at the end of the cell that made it (as the
+cell's value or after it), unless it was written with :func:`save_figure` (as ``report`` does).
 matplotlib itself is imported on the first figure, not with this module (its first import writes a
 font cache).
 Theory curves are handed in by the caller; this module imports no part of the chain.
@@ -9,6 +11,7 @@ Theory curves are handed in by the caller; this module imports no part of the ch
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -33,10 +36,53 @@ __all__ = [
 ]
 
 
+_PENDING: list[Figure] = []  # figures made in the running notebook cell, shown when it ends
+_HOOKED: list[int] = []      # id of the IPython shell whose post_run_cell shows them
+
+
+def _show_in_notebook(fig: Figure) -> None:
+    """In a Jupyter kernel, queue ``fig`` to be displayed once when the running cell ends."""
+    if "ipykernel" not in sys.modules:
+        return
+    from IPython import get_ipython
+
+    shell = get_ipython()
+    if shell is None or not hasattr(shell, "kernel"):
+        return
+    if id(shell) not in _HOOKED:
+        from IPython.core.pylabtools import print_figure
+        from matplotlib.figure import Figure
+
+        png = shell.display_formatter.formatters["image/png"]
+        try:  # the cell's value renders as a PNG even when pyplot was never imported
+            png.lookup_by_type(Figure)
+        except KeyError:
+            png.for_type(Figure, lambda f: print_figure(f, "png", bbox_inches="tight"))
+        shell.events.register("post_run_cell", _display_pending)
+        _HOOKED.append(id(shell))
+    _PENDING.append(fig)
+
+
+def _display_pending(result: Any) -> None:
+    """post_run_cell hook: display the cell's figures, except the one IPython showed as its value."""
+    from IPython.display import display
+
+    shown = getattr(result, "result", None)
+    figures, _PENDING[:] = list(_PENDING), []
+    for fig in figures:
+        if fig is not shown:
+            display(fig)
+
+
 def save_figure(fig: Figure, path: str | Path, *, pdf: bool = False, dpi: int = 130) -> list[Path]:
-    """Save ``fig`` as PNG (and PDF when asked), atomically; returns the written paths."""
+    """Save ``fig`` as PNG (and PDF when asked), atomically; returns the written paths.
+
+    In a notebook, a saved figure is not shown at the end of the cell (make it the cell's value to see it).
+    """
     from granchute._fileio import atomic_path
 
+    if fig in _PENDING:
+        _PENDING.remove(fig)
     out = []
     p = Path(path)
     stem = p.name[: -len(p.suffix)] if p.suffix.lower() in (".png", ".pdf") else p.name
@@ -53,6 +99,7 @@ def _fig(ncols: int = 1, nrows: int = 1, *, size: tuple[float, float] = (6.0, 4.
 
     fig = Figure(figsize=(size[0] * ncols, size[1] * nrows), layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False)
+    _show_in_notebook(fig)
     return fig, axes
 
 
