@@ -17,7 +17,8 @@
 # # Sand: unstable from the very onset of the flow
 #
 # For sand the velocity law is $u/\sqrt{gh} = -\gamma + \beta h/h_{stop}(\theta)$ with γ = 0.77 and
-# β = 0.65 (Forterre & Pouliquen 2003, eq. 6.1). The long-wave criterion $c_0 > c_+$ then gives
+# β = 0.65 (Forterre & Pouliquen 2003, eq. 6.1). Long waves grow when kinematic waves (a bump
+# carried by the flow, at speed $c_0$) outrun gravity waves (at $c_+$): the criterion $c_0 > c_+$ gives
 #
 # $$F_c = \tfrac{2}{3}\left(1 - \frac{0.77}{\sqrt{\cos\theta}}\right) \approx 0.10$$
 #
@@ -53,8 +54,11 @@ plots.plot_sigma_max(F, smax)
 # %% [markdown]
 # ## A virtual sand run at 34°, F = 0.8: 6 mm of sand
 #
-# The detector gain is raised for the thick, dark layer as an experimenter would; the log inversion
-# averages counts over short blocks, which keeps the bias of the log small at such low light.
+# The detector gain is raised for the thick, dark layer as an experimenter would. The analysis
+# averages the counts over short blocks before taking their logarithm: the log of a noisy number is
+# biased, and averaging first keeps that bias small at such low light. The whole number of cycles
+# between the probes is fixed here with the theory's phase velocity as a guess (a shortcut for a
+# virtual run; notebooks 01 and 04 fix it from the data), and σ does not need it at all.
 
 # %%
 SCENE = {
@@ -133,4 +137,3 @@ ax1.set(xlabel="x [m]", ylabel="h [mm]", title="sand, 35°, F = 0.3: t = 15 s")
 ax1.legend(loc="upper left")
 ax2.plot(run.t_s, run.h_m[0] * 1e3, "k-", lw=0.8)
 ax2.set(xlabel="t [s]", ylabel="h(x = 0) [mm]", title="what a probe sees: surges, then a layer at rest")
-fig
