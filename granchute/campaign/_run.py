@@ -80,14 +80,10 @@ def _execute(spec: RunSpec, speed_guess: float | None, source: str | None,
 
 def _speed_from(df: pd.DataFrame) -> float | None:
     """The fundamental's phase velocity a finished run measured (multi-probe fit first), for the next run."""
-    if df.empty:
-        return None
-    fund = df[df["harmonic"] == 1]
-    for method in ("fit", "pair"):
-        v = pd.to_numeric(fund.loc[fund["method"] == method, "phase_velocity_m_s"], errors="coerce").dropna()
-        if not v.empty:
-            return float(v.iloc[0])
-    return None
+    from granchute.dispersion import fundamental_speed_m_s
+
+    rows = ({str(k): v for k, v in r.items()} for r in df.to_dict(orient="records"))
+    return None if df.empty else fundamental_speed_m_s(rows)
 
 
 def _theory_speed(spec: RunSpec) -> float | None:

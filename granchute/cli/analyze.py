@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from granchute.cli._common import (
     Command,
+    UsageError,
     add_input_arguments,
     calibration_from_inputs,
     input_mapping,
@@ -24,7 +25,7 @@ from granchute.cli._common import (
 if TYPE_CHECKING:  # pragma: no cover - the library is imported when the command runs
     from granchute.calibration import CalibrationSet
     from granchute.dispersion import DispersionTable
-    from granchute.recording import InputMapping
+    from granchute.recording import InputMapping, Recording
 
 __all__ = ["COMMAND", "PROBE_SEPARATOR", "add_arguments", "csv_columns", "run"]
 
@@ -56,6 +57,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--block", type=_block, default="auto", help="counts averaged before the log (default auto)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.add_argument("-o", "--output", metavar="TABLE.csv", help="write the dispersion table as CSV (atomically)")
+    joint = p.add_mutually_exclusive_group()
+    joint.add_argument("--same-flow", action="store_true",
+                       help="recordings of one flow: chain cycle counts across frequency, check linearity in amplitude")
+    joint.add_argument("--scan", action="store_true",
+                       help="a fixed reference probe and a moved one: the profile along x, sigma and v_phi over x")
     add_input_arguments(p)
 
 
@@ -63,21 +69,29 @@ def run(args: argparse.Namespace) -> int:
     """Analyse every recording and print (or write) the results; returns the exit status."""
     if args.output:
         refuse_overwriting_inputs(args.output, args.recordings, "-o")
+    if (args.same_flow or args.scan) and len(args.recordings) < 2:
+        raise UsageError(f"{'--same-flow' if args.same_flow else '--scan'} takes several recordings; "
+                         f"{len(args.recordings)} given")
     flags, profile = input_mapping(args)
     flags, calibration = calibration_from_inputs(flags, profile)
-    tables = [_analyze_one(path, flags, profile, args) for path in args.recordings]
+    analysed = [_analyze_one(path, flags, profile, args) for path in args.recordings]
     probes_of = _probes_with_thickness(calibration, flags, profile)
-    rows = [r for t in tables for r in t.to_dict()]
-    warns = [w for t in tables for w in t.warnings]
+    tables, rows, joint_warns, joint_probes, extra = _joint(args, analysed)
+    if rows is None:
+        rows = [r for t in tables for r in t.to_dict()]
+    warns = [w for t in tables for w in t.warnings] + joint_warns
     recs = [_recording_info(t) for t in tables]
-    probes = [p for t in tables for p in probes_of(t)]
+    probes = [p for t in tables for p in probes_of(t)] + joint_probes
     if args.output:
-        _write_csv(args.output, rows)
+        _write_csv(args.output, rows, extra)
     if args.json:
         print_json({"recordings": recs, "dispersion": rows, "probes": probes, "warnings": warns})
         return 0
     for t, info in zip(tables, recs, strict=True):
         _print_table(t, info)
+    if args.scan:
+        sys.stdout.write(f"granchute analyze --scan: {len(tables)} recordings\n")
+        _print_rows([r for r in rows if r["method"] == "scan"])
     for w in warns:
         print(f"warning: {w}", file=sys.stderr)
     return 0
@@ -106,17 +120,42 @@ def _probes_with_thickness(cal: CalibrationSet | None, flags: InputMapping,
     return probes_of
 
 
-def _analyze_one(path: str, flags: Any, profile: Any, args: argparse.Namespace) -> DispersionTable:
-    """One recording read through the input mapping, chunk by chunk, through the signal chain."""
+def _joint(args: argparse.Namespace, analysed: list[tuple[Recording, DispersionTable]]
+           ) -> tuple[list[DispersionTable], list[dict[str, Any]] | None, list[str], list[dict[str, Any]],
+                      tuple[str, ...]]:
+    """``--same-flow`` or ``--scan``: (tables, rows or None, warnings, extra probes entries, extra CSV columns)."""
+    from granchute import dispersion
+
+    tables = [t for _, t in analysed]
+    if args.same_flow:
+        res = dispersion.analyze_same_flow(tables, recordings=[m for m, _ in analysed],
+                                           speed_guess_m_s=args.speed_guess_m_s)
+        return list(res.tables), res.to_dict(), list(res.warnings), [], dispersion.EntryLinearity._fields
+    if args.scan:
+        dispersion.check_same_flow([m for m, _ in analysed], positions=False)
+        scan = dispersion.analyze_scan(tables)
+        rows = [r for t in tables for r in t.to_dict()] + scan.to_dict()
+        return tables, rows, list(scan.warnings), scan.probes(), ()
+    return tables, None, [], [], ()
+
+
+def _analyze_one(path: str, flags: Any, profile: Any,
+                 args: argparse.Namespace) -> tuple[Recording, DispersionTable]:
+    """One recording read through the input mapping, chunk by chunk, through the signal chain.
+
+    With ``--same-flow`` the speed guess is kept for the frequency chain (it seeds the chain at the
+    lowest frequency instead of fixing every recording's counts on its own).
+    """
     from granchute.dispersion import analyze_recording
     from granchute.recording import open_mapped
 
     chunk_samples = 1 << 20
     header, chunks = open_mapped(path, flags, profile, chunk_samples=chunk_samples)
     meta = header.meta.with_overrides(source=str(path))
-    return analyze_recording(meta, chunks=(blk for _, blk in chunks), chunk_samples=chunk_samples,
-                             harmonics=args.harmonics, method=args.method, speed_guess_m_s=args.speed_guess_m_s,
-                             block=args.block)
+    guess = None if args.same_flow else args.speed_guess_m_s
+    return meta, analyze_recording(meta, chunks=(blk for _, blk in chunks), chunk_samples=chunk_samples,
+                                   harmonics=args.harmonics, method=args.method, speed_guess_m_s=guess,
+                                   block=args.block)
 
 
 def _recording_info(t: DispersionTable) -> dict[str, Any]:
@@ -141,7 +180,13 @@ def _print_table(t: DispersionTable, info: dict[str, Any]) -> None:
         f"{info['harmonics']} harmonics by {info['extraction']}, block {info['block']}\n")
     out(f"  {'k':>2} {'f [Hz]':>8} {'probes':>8} {'kind':>4}  {'sigma [1/m]':>22}  {'v_phi [m/s]':>24}  "
         f"cycles (margin)\n")
-    for r in t.to_dict():
+    _print_rows(t.to_dict())
+
+
+def _print_rows(rows: list[dict[str, Any]]) -> None:
+    """Dispersion rows as aligned text on stdout."""
+    out = sys.stdout.write
+    for r in rows:
         sig = f"{_fmt(r['sigma_per_m'], '.4f')} ± {_fmt(r['sigma_err_per_m'], '.2g')}"
         v = f"{_fmt(r['phase_velocity_m_s'], '.5f')} ± {_fmt(r['phase_velocity_err_m_s'], '.2g')}"
         res = "unresolved" if r["cycle_resolution"] is None else (
@@ -151,13 +196,14 @@ def _print_table(t: DispersionTable, info: dict[str, Any]) -> None:
             f"{res}\n")
 
 
-def csv_columns() -> tuple[str, ...]:
-    """Columns of ``analyze -o TABLE.csv``: ``recording``, then the fields of a dispersion entry, in order."""
+def csv_columns(extra: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """Columns of ``analyze -o TABLE.csv``: ``recording``, the fields of a dispersion entry in order, then ``extra``
+    (``--same-flow``: the linearity columns)."""
     from dataclasses import fields
 
     from granchute.dispersion import DispersionEntry
 
-    return ("recording", *(f.name for f in fields(DispersionEntry)))
+    return ("recording", *(f.name for f in fields(DispersionEntry)), *extra)
 
 
 def _csv_cell(column: str, v: Any) -> Any:
@@ -168,13 +214,13 @@ def _csv_cell(column: str, v: Any) -> Any:
     return v
 
 
-def _write_csv(path: str, rows: list[dict[str, Any]]) -> None:
+def _write_csv(path: str, rows: list[dict[str, Any]], extra: tuple[str, ...] = ()) -> None:
     import csv
     import io
 
     from granchute._fileio import atomic_write_text
 
-    columns = csv_columns()
+    columns = csv_columns(extra)
     buf = io.StringIO()
     wr = csv.writer(buf, lineterminator="\n")
     wr.writerow(columns)

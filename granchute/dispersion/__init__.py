@@ -26,14 +26,27 @@ Modules
     :func:`dispersion_from_probes`: pair formulas and multi-probe fits with their errors.
 ``_analyze``
     :func:`analyze_recording` and :func:`analyze_file`: the whole chain on a recording.
+``_same_flow``
+    :func:`analyze_same_flow`: recordings of one flow, cycle counts chained across frequency, and
+    the amplitude linearity check.
+``_scan``
+    :func:`analyze_scan`: a fixed reference probe and a moved one (Forterre & Pouliquen 2003, fig. 10).
 """
 
 from __future__ import annotations
 
 from granchute.dispersion._analyze import analyze_file, analyze_recording
 from granchute.dispersion._cycles import MAINS_HZ, CycleResolution, resolve_cycles
-from granchute.dispersion._fit import dispersion_from_probes
+from granchute.dispersion._fit import dispersion_from_probes, with_cycles
 from granchute.dispersion._noise import pair_error_factor, pair_error_factors
+from granchute.dispersion._same_flow import (
+    EntryLinearity,
+    SameFlowResult,
+    analyze_same_flow,
+    check_same_flow,
+    fundamental_speed_m_s,
+)
+from granchute.dispersion._scan import ScanResult, analyze_scan
 from granchute.dispersion._strategies import (
     CYCLE_STRATEGIES,
     Candidate,
@@ -52,11 +65,19 @@ __all__ = [
     "CycleStrategy",
     "DispersionEntry",
     "DispersionTable",
+    "EntryLinearity",
+    "SameFlowResult",
+    "ScanResult",
     "analyze_file",
     "analyze_recording",
+    "analyze_same_flow",
+    "analyze_scan",
+    "check_same_flow",
     "dispersion_from_probes",
     "first_candidate",
+    "fundamental_speed_m_s",
     "pair_error_factor",
     "pair_error_factors",
     "resolve_cycles",
+    "with_cycles",
 ]

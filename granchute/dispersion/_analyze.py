@@ -144,7 +144,7 @@ def analyze_recording(
                            warnings=tuple(warns) + table.warnings, recording=rec.source,
                            forcing_hz_source=src, forcing_hz=f0, block=dh.block,
                            n_nonpositive=tuple(int(n) for n in dh.n_nonpositive),
-                           n_saturated=tuple(int(n) for n in dh.n_saturated))
+                           n_saturated=tuple(int(n) for n in dh.n_saturated), error_factor=table.error_factor)
 
 
 def analyze_file(path: str, *, chunk_samples: int = 1 << 20, **options: Any) -> DispersionTable:

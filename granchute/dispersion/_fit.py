@@ -12,8 +12,8 @@ and φ = φ0 + (2π f / v_φ) x, weighted by the 1σ errors of each harmonic (do
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
-from dataclasses import dataclass
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -26,7 +26,7 @@ from granchute.dispersion._table import DispersionEntry, DispersionTable
 from granchute.errors import RecordingError
 from granchute.signal import DeltaH, Harmonics
 
-__all__ = ["dispersion_from_probes"]
+__all__ = ["dispersion_from_probes", "with_cycles"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -218,6 +218,16 @@ def dispersion_from_probes(
         factor = pair_error_factors(dh, harmonics, x, fs_hz)
     else:
         factor = np.ones((K, P, P))
+    entries, entry_warns = _entries(harmonics, x, cyc, factor)
+    return DispersionTable(entries=entries, x_m=x, harmonics=harmonics, cycles=cyc,
+                           warnings=tuple(_weak_harmonic_warnings(harmonics) + warns + entry_warns),
+                           recording=recording, error_factor=factor)
+
+
+def _entries(harmonics: Harmonics, x: NDArray[np.float64], cyc: CycleResolution,
+             factor: NDArray[np.float64]) -> tuple[tuple[DispersionEntry, ...], list[str]]:
+    """Every pair row and (with ≥ 3 probes) the fit row of every harmonic, and their warnings."""
+    P, K = harmonics.complex_amplitude.shape
     a = harmonics.amplitude
     with np.errstate(divide="ignore", invalid="ignore"):
         lna = np.log(a)
@@ -225,6 +235,7 @@ def dispersion_from_probes(
     order = tuple(int(i) for i in np.argsort(x, kind="stable"))
     data = _ProbeData(x=x, order=order, ln_amp=lna, ln_amp_err=lna_err, phase_err=harmonics.phase_err_rad,
                       factor=factor, cycles=cyc, extraction=harmonics.method)
+    warns: list[str] = []
     entries: list[DispersionEntry] = []
     for k in range(K):
         f = float(harmonics.frequency_hz[k])
@@ -233,5 +244,22 @@ def dispersion_from_probes(
                 entries.append(_pair_entry(data, k, f, order[ii], order[jj], warns=warns))
         if P >= 3:
             entries.append(_fit_entry(data, k, f, warns))
-    return DispersionTable(entries=tuple(entries), x_m=x, harmonics=harmonics, cycles=cyc,
-                           warnings=tuple(_weak_harmonic_warnings(harmonics) + warns), recording=recording)
+    return tuple(entries), warns
+
+
+def with_cycles(table: DispersionTable, cycles: CycleResolution, *, warnings: Sequence[str] = ()) -> DispersionTable:
+    """The table's rows rebuilt with other cycle counts (σ unchanged; v_φ from the new unwrapped phases).
+
+    The warnings the old rows gave (unresolved cycle counts) are replaced by those of the new rows;
+    ``warnings`` are appended. Used when several recordings fix counts together
+    (:func:`granchute.dispersion.analyze_same_flow`).
+    """
+    K, P = table.harmonics.frequency_hz.size, table.x_m.size
+    factor = table.error_factor if table.error_factor is not None else np.ones((K, P, P))
+    _, old = _entries(table.harmonics, table.x_m, table.cycles, factor)
+    entries, new = _entries(table.harmonics, table.x_m, cycles, factor)
+    kept = list(table.warnings)
+    for w in old:
+        if w in kept:
+            kept.remove(w)
+    return replace(table, entries=entries, cycles=cycles, warnings=tuple(kept + new + list(warnings)))

@@ -29,8 +29,9 @@ class DispersionEntry:
         k f0 [Hz].
     probe_indices : tuple of int
         Probes used (recording order), upstream first.
-    method : {"pair", "fit"}
-        Two-probe formula (Forterre & Pouliquen 2003, eqs. 3.1–3.2) or multi-probe exponential fit (their fig. 7).
+    method : {"pair", "fit", "scan"}
+        Two-probe formula (Forterre & Pouliquen 2003, eqs. 3.1–3.2), multi-probe exponential fit (their
+        fig. 7), or a moved-probe scan over several recordings (their fig. 10; :func:`analyze_scan`).
     extraction : {"lsq", "fft"}
         Harmonic extraction used.
     sigma_per_m, sigma_err_per_m : float or None
@@ -52,7 +53,7 @@ class DispersionEntry:
     harmonic: int
     frequency_hz: float
     probe_indices: tuple[int, ...]
-    method: Literal["pair", "fit"]
+    method: Literal["pair", "fit", "scan"]
     extraction: str
     sigma_per_m: float | None
     sigma_err_per_m: float | None
@@ -104,6 +105,9 @@ class DispersionTable:
         Counts at or below the dark level, per probe (set by :func:`analyze_recording`).
     n_saturated : tuple of int or None
         Counts at or beyond the ADC range, per probe (set by :func:`analyze_recording`).
+    error_factor : ndarray, shape (K, n_probes, n_probes), or None
+        Pair variance factors f_ij the errors were scaled with (:func:`pair_error_factors`), so that
+        the rows can be rebuilt with other cycle counts (:func:`with_cycles`).
     """
 
     entries: tuple[DispersionEntry, ...]
@@ -117,6 +121,7 @@ class DispersionTable:
     block: int | None = None
     n_nonpositive: tuple[int, ...] | None = None
     n_saturated: tuple[int, ...] | None = None
+    error_factor: NDArray[np.float64] | None = None
 
     def to_dict(self) -> list[dict[str, Any]]:
         """The rows as dicts with the keys of :class:`DispersionEntry` (plus ``recording`` when known)."""
