@@ -2,15 +2,16 @@
 
 A CAMPAIGN.toml has a ``[base]`` scene (the tables of a scene file) and a ``[sweep]`` whose lists
 form a Cartesian product: ``theta_deg``, ``froude`` or ``h_mm`` set ``[flow]``, ``frequency_hz`` sets
-``[forcing]`` (``docs/cli.md``, "Campaign TOML"). Each run's scene is the base scene with the run's
-values given to :meth:`granchute.scene.Scene.with_overrides`. A run's seed is derived from the base
-seed and the run's index with ``numpy.random.SeedSequence``, so a resumed or distributed campaign
-gives the same numbers.
+``[forcing]`` (``docs/cli.md``, "Campaign TOML"); ``frequency_hz`` may instead be a list of lists,
+one per entry of the swept ``froude`` or ``h_mm``, when each flow has its own frequencies. Each
+run's scene is the base scene with the run's values given to
+:meth:`granchute.scene.Scene.with_overrides`. A run's seed is derived from the base seed and the
+run's index with ``numpy.random.SeedSequence``, so a resumed or distributed campaign gives the same
+numbers.
 """
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 from collections.abc import Mapping
@@ -75,11 +76,12 @@ class Campaign:
     base : dict
         Scene tables (``flow``, ``forcing``, ``probes``, ``record``, optional ``detector``).
     sweep : dict
-        Lists keyed by ``theta_deg``, ``froude`` or ``h_mm``, and ``frequency_hz``.
+        Lists keyed by ``theta_deg``, ``froude`` or ``h_mm``, and ``frequency_hz`` (a list, or one
+        list per swept flow).
     """
 
     base: dict[str, Any]
-    sweep: dict[str, list[float]]
+    sweep: dict[str, list[Any]]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (stored in OUTDIR/campaign.json, compared on resume)."""
@@ -90,8 +92,8 @@ class Campaign:
         """The base seed, ``[record] seed`` (default 0)."""
         return int(self.base.get("record", {}).get("seed", 0))
 
-    def _axes(self) -> tuple[list[float], str | None, list[float | None], list[float]]:
-        """The sweep's angles, swept flow key (or None), its values, and the sorted frequencies."""
+    def _axes(self) -> tuple[list[float], str | None, list[float | None], list[list[float]]]:
+        """The sweep's angles, swept flow key (or None), its values, and each flow's sorted frequencies."""
         if not self.sweep.get("theta_deg") and self.base.get("flow", {}).get("theta_deg") is None:
             raise SceneError("the campaign sets no theta_deg: give [sweep] theta_deg = [...] or [base] flow.theta_deg")
         if "froude" in self.sweep and "h_mm" in self.sweep:
@@ -101,8 +103,13 @@ class Campaign:
         thetas = [float(t) for t in self.sweep.get("theta_deg") or [self.base["flow"]["theta_deg"]]]
         flow_key = "froude" if "froude" in self.sweep else ("h_mm" if "h_mm" in self.sweep else None)
         flows: list[float | None] = list(self.sweep[flow_key]) if flow_key else [None]
-        freqs = sorted(float(f) for f in self.sweep.get("frequency_hz") or [self.base["forcing"]["frequency_hz"]])
-        return thetas, flow_key, flows, freqs
+        raw = self.sweep.get("frequency_hz") or [self.base["forcing"]["frequency_hz"]]
+        if isinstance(raw[0], list):  # one list per flow
+            if len(raw) != len(flows):
+                raise SceneError(f"[sweep] frequency_hz holds {len(raw)} frequency lists for {len(flows)} flows: "
+                                 f"give one list per entry of {flow_key or 'froude or h_mm'}, or one list for all")
+            return thetas, flow_key, flows, [sorted(float(f) for f in fl) for fl in raw]
+        return thetas, flow_key, flows, [sorted(float(f) for f in raw)] * len(flows)
 
     def runs(self) -> list[RunSpec]:
         """The Cartesian product of the sweep as run specifications, in a stable order.
@@ -117,7 +124,9 @@ class Campaign:
         thetas, flow_key, flows, freqs = self._axes()
         out = []
         template = None
-        for index, (theta, flow, freq) in enumerate(itertools.product(thetas, flows, freqs)):
+        product = [(theta, flow, freq) for theta in thetas
+                   for flow, fl in zip(flows, freqs, strict=True) for freq in fl]
+        for index, (theta, flow, freq) in enumerate(product):
             seed = run_seed(self.base_seed, index)
             values: dict[str, Any] = {"theta_deg": theta, "frequency_hz": freq, "seed": seed}
             if flow_key is not None:
@@ -147,14 +156,23 @@ def _check_finite(obj: Any, path: str, where: str) -> None:
             _check_finite(v, f"{path}[{i}]", where)
 
 
-def _sweep_lists(sweep: Mapping[str, Any], where: str) -> dict[str, list[float]]:
-    """The ``[sweep]`` lists as floats, refusing unknown keys and non-numeric or empty lists."""
+def _sweep_lists(sweep: Mapping[str, Any], where: str) -> dict[str, list[Any]]:
+    """The ``[sweep]`` lists as floats, refusing unknown keys and non-numeric or empty lists.
+
+    ``frequency_hz`` may be a list of lists (one per swept flow); each inner list is checked the same way.
+    """
     unknown = sorted(set(sweep) - set(SWEEP_KEYS))
     if unknown:
         raise SceneError(f"{where}: unknown [sweep] keys {unknown}; known are {list(SWEEP_KEYS)}")
-    clean: dict[str, list[float]] = {}
+    clean: dict[str, list[Any]] = {}
     for key, raw in sweep.items():
         vals = raw if isinstance(raw, list) else [raw]
+        if key == "frequency_hz" and vals and any(isinstance(v, list) for v in vals):
+            if not all(isinstance(v, list) for v in vals):
+                raise SceneError(f"{where}: [sweep] frequency_hz = {vals!r} mixes numbers and lists: give one "
+                                 f"list for all flows, or one list per flow")
+            clean[key] = [_sweep_lists({"frequency_hz": v}, where)["frequency_hz"] for v in vals]
+            continue
         try:
             clean[key] = [float(v) for v in vals]
         except (TypeError, ValueError) as exc:

@@ -80,6 +80,8 @@ class InputMapping:
         Recording metadata.
     calibration : str
         Path of a CALIBRATION.toml (applied by the command line).
+    chute_length_m : float
+        Length of the lab's chute [m] (used by ``granchute plan``; never recording metadata).
     """
 
     channels: tuple[str, ...] | None = None
@@ -96,12 +98,14 @@ class InputMapping:
     material: str | None = None
     theta_deg: float | None = None
     calibration: str | None = None
+    chute_length_m: float | None = None
 
 
 _PROFILE_KEYS = {"channels": "channels", "variable": "variable", "time_column": "time_column",
                  "skip_rows": "skip_rows", "probe_x_m": "probe_x_m", "la_m": "la_m", "dark": "dark",
                  "dark_file": "dark_file", "adc_range_v": "adc_range", "calibration": "calibration",
-                 "material": "material", "theta_deg": "theta_deg", "fs_hz": "fs_hz", "forcing_hz": "forcing_hz"}
+                 "material": "material", "theta_deg": "theta_deg", "fs_hz": "fs_hz", "forcing_hz": "forcing_hz",
+                 "chute_length_m": "chute_length_m"}
 
 
 def _floats(value: Any, key: str, src: str) -> tuple[float, ...]:
@@ -118,8 +122,8 @@ def load_lab_profile(path: str | Path) -> InputMapping:
     Keys: ``channels`` (list, or "A,B"), ``variable``, ``time_column``, ``skip_rows``,
     ``probe_x_m`` [m], ``la_m`` [m], ``dark`` (scalar or list, the file's unit), ``dark_file``,
     ``adc_range_v`` ([min, max], the file's unit), ``calibration``, ``material``, ``theta_deg``
-    [deg], ``fs_hz`` [Hz], ``forcing_hz`` [Hz]. Relative paths (``dark_file``, ``calibration``) are
-    resolved against the profile's folder.
+    [deg], ``fs_hz`` [Hz], ``forcing_hz`` [Hz], ``chute_length_m`` [m] (for ``granchute plan``).
+    Relative paths (``dark_file``, ``calibration``) are resolved against the profile's folder.
 
     Raises
     ------
@@ -156,7 +160,7 @@ def load_lab_profile(path: str | Path) -> InputMapping:
             if len(r) != 2 or not r[0] < r[1]:
                 raise RecordingError(f"{src}: adc_range_v = {v!r}: give [min, max] with min < max")
             out[name] = r
-        elif name in ("la_m", "theta_deg", "fs_hz", "forcing_hz"):
+        elif name in ("la_m", "theta_deg", "fs_hz", "forcing_hz", "chute_length_m"):
             out[name] = _floats(v, key, src)[0]
         elif name == "skip_rows":
             if not isinstance(v, int) or v < 0:
