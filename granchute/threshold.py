@@ -301,13 +301,14 @@ class Threshold:
     theta_deg : float
         Inclination [deg].
     critical_froude, critical_froude_err : float or None
-        F_c from F = a + b f_c^2 (figure 14) and its 1-sigma error: the statistical error of the fit
-        and the truncation error of the even series, in quadrature.
+        F_c from F = a + b f_c^2 (figure 14) and its 1-sigma error against the truth: the intercept
+        a_4 of the fit with the next even term e f_c^4 has no truncation bias to that order, so
+        a_2 - truth = (a_2 - a_4) + (a_4 - truth) and the error is sqrt((a_2 - a_4)^2 + err(a_4)^2)
+        (never below the even fit's statistical error). With fewer than four flows, the statistical
+        error alone, with a warning.
     critical_froude_stat_err, critical_froude_sys_err : float or None
-        The two parts. The truncation (systematic) error is the change of the intercept when the
-        next even term e f_c^4 is added to the fit. It also carries the extra noise of that fit (for
-        nested fits var(a_4 - a_2) = var(a_4) - var(a_2)), so the total is conservative: its square
-        is on average var(a_4) plus the truncation bias squared. None with fewer than four flows.
+        The even fit's statistical error, and the truncation estimate |a_4 - a_2| (None with fewer
+        than four flows).
     critical_thickness_m, critical_thickness_err_m : float or None
         h_c [m] from h = a + c f_c^2 (figure 12, dashed) and its 1-sigma error (same two parts).
     critical_thickness_stat_err_m, critical_thickness_sys_err_m : float or None
@@ -370,10 +371,10 @@ def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike,
 
     Notes
     -----
-    The reported error of each threshold is the fit's statistical error and the truncation error
-    of the even series in quadrature (see :class:`Threshold`): at the campaign's Froude numbers the
-    even fit's own bias is about 0.001 on F_c (tests/test_threshold.py), larger than the statistics
-    of 10 s records, so an error bar without it would not cover the truth.
+    The reported error of each threshold holds the truncation of the even series (see
+    :class:`Threshold`): at the campaign's Froude numbers the even fit's own bias is 0.001-0.002 on
+    F_c (tests/test_threshold.py), larger than the statistics of 10 s records, so an error bar
+    without it would not cover the truth.
     """
     F = np.asarray(froude, dtype=np.float64)
     h = np.asarray(h_m, dtype=np.float64)
@@ -408,15 +409,18 @@ def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike,
         stat = fit.intercept_err if math.isfinite(fit.intercept_err) else None
         nxt = fits.get(f"{name}_even-quartic")
         sys = None
+        total = None if stat is None else stat
         if nxt is not None and nxt.dof >= 1:
-            # the change when the next even term enters; it carries the quartic fit's extra noise too
-            # (var(a4 - a2) = var(a4) - var(a2) for nested fits), so the total error is at most that of
-            # the more flexible fit plus the truncation: conservative, never optimistic
+            # The even fit's intercept a2 is compared with the fit that has the next even term, a4,
+            # which is free of the truncation bias to the next order: a2 - truth = (a2 - a4) + (a4 - truth),
+            # the first part known, the second of 1-sigma size err(a4). A noisy a4 - a2 that happens
+            # to cancel the bias therefore cannot shrink the error bar below the quartic fit's own.
             sys = abs(nxt.intercept - fit.intercept)
-        if sys is None:
+            if stat is not None and math.isfinite(nxt.intercept_err):
+                total = max(stat, math.hypot(nxt.intercept_err, sys))
+        else:
             warnings.append(f"{name}: fewer than 4 flows with a cutoff, so the even fit's truncation error is "
                             f"not estimated and its error bar is statistical only")
-        total = None if stat is None else math.hypot(stat, sys or 0.0)
         return fit.intercept, total, stat, sys
 
     Fc, Fc_err, Fc_stat, Fc_sys = pick("froude")
