@@ -411,10 +411,9 @@ def extrapolate_threshold(theta_deg: float, froude: Sequence[float] | ArrayLike,
         sys = None
         total = None if stat is None else stat
         if nxt is not None and nxt.dof >= 1:
-            # The even fit's intercept a2 is compared with the fit that has the next even term, a4,
-            # which is free of the truncation bias to the next order: a2 - truth = (a2 - a4) + (a4 - truth),
-            # the first part known, the second of 1-sigma size err(a4). A noisy a4 - a2 that happens
-            # to cancel the bias therefore cannot shrink the error bar below the quartic fit's own.
+            # a4, the intercept of the fit with the next even term, has no truncation bias to that
+            # order: a2 - truth = (a2 - a4) + (a4 - truth), the first part known, the second of size
+            # err(a4). A noisy a4 - a2 that happens to cancel the bias cannot shrink the error bar.
             sys = abs(nxt.intercept - fit.intercept)
             if stat is not None and math.isfinite(nxt.intercept_err):
                 total = max(stat, math.hypot(nxt.intercept_err, sys))

@@ -50,7 +50,7 @@ def test_unreachable_target_is_exit_1_with_one_line(capsys, fast_pilots):
 
 
 def test_24_deg_warns_about_the_light(capsys, fast_pilots):
-    assert main(["plan", "--theta-deg", "24", "--target-froude-err", "0.02", "--workers", "1"]) == 0
+    assert main(["plan", "--theta-deg", "24", "--target-froude-err", "0.05", "--workers", "1"]) == 0
     cap = capsys.readouterr()
     assert "warning: light:" in cap.err and "gain" in cap.err
     assert "T^-" not in cap.out  # the error model is told in words

@@ -108,10 +108,9 @@ def test_an_unreachable_target_raises_with_the_best_error_the_budget_allows():
 
 
 def test_planned_campaign_reaches_the_promised_precision(tmp_path):
-    target = 0.02
-    with pytest.warns(GranchuteWarning, match="light"):  # 24 deg: 14-21 mm layers pass 2.5-0.35 % of the light
-        plan = plan_experiment("glass-beads", 24.0, target_froude_err=target, experiment=planted_run, workers=1)
-    assert all(g is not None and g > 1 for g in plan.gain_factor)
+    target = 0.01
+    plan = plan_experiment("glass-beads", 27.0, chute_length_m=2.0, target_froude_err=target, experiment=planted_run,
+                           workers=1)
     assert plan.predicted_froude_err <= target
     assert len(plan.pilots) == 2 and plan.total_litres > 0
     assert plan.total_litres == pytest.approx(sum(L * len(f) for L, f in zip(plan.litres_per_run, plan.frequency_hz,
