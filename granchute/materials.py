@@ -82,6 +82,10 @@ class Material:
         Smallest Froude number u/sqrt(g h) of a steady flow, where the nonlinear solver's flowing
         branch ends when it lies above beta - gamma (the velocity law at h_stop). ``None``: the
         branch ends at beta - gamma (or at u = 0 when that is negative).
+    nu_factor : float
+        Multiplier of Gray & Edwards' (2014) depth-averaged viscosity nu (docs/physics.md, "Viscous
+        term"; docs/rheology.md): 1 is their value. The theory and the virtual chute both use it, so
+        a virtual campaign can plant a rheology that :mod:`granchute.rheology` must find.
     """
 
     name: str
@@ -95,9 +99,10 @@ class Material:
     delta3_deg: float | None = None
     kappa: float = 1.0e-3
     fr_min: float | None = None
+    nu_factor: float = 1.0
 
     def __post_init__(self) -> None:
-        for f in ("d_m", "L_over_d", "beta", "la_over_d"):
+        for f in ("d_m", "L_over_d", "beta", "la_over_d", "nu_factor"):
             v = getattr(self, f)
             if not (math.isfinite(v) and v > 0):
                 raise PhysicsDomainError(f"material {self.name!r}: {f}={v!r} must be a positive finite number")
@@ -328,7 +333,8 @@ def material_from_mapping(table: Mapping[str, Any]) -> Material:
     """Build a :class:`Material` from a mapping such as a ``[flow.material]`` TOML table.
 
     Required keys: ``d_m, L_over_d, delta1_deg, delta2_deg, beta, la_over_d``; optional ``name``,
-    ``gamma`` (0), ``delta3_deg``, ``kappa``, ``fr_min``. A ``base = "glass-beads"`` key starts from a preset.
+    ``gamma`` (0), ``delta3_deg``, ``kappa``, ``fr_min``, ``nu_factor`` (1). A ``base = "glass-beads"``
+    key starts from a preset.
     """
     data = dict(table)
     base = data.pop("base", None)

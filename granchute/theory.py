@@ -275,14 +275,17 @@ def critical_thickness_m(material: Material | str, theta_deg: float, *, alpha: f
 def viscosity_m32_s(material: Material | str, theta_deg: float) -> float:
     """Depth-averaged viscosity nu [m^{3/2}/s] of Gray & Edwards (2014, eq. 4.12), granchute's convention.
 
-    nu = (2/9) (h_stop(theta) / beta) sqrt(g) sin(theta) / sqrt(cos(theta)), with the material's own
-    beta and h_stop (paper's sqrt(g h) convention). Defined only for delta1 < theta < delta2, where
-    it is positive; outside, the equations are ill-posed and this raises PhysicsDomainError.
+    nu = nu_factor (2/9) (h_stop(theta) / beta) sqrt(g) sin(theta) / sqrt(cos(theta)), with the
+    material's own beta, h_stop (paper's sqrt(g h) convention) and ``nu_factor`` (1: Gray & Edwards'
+    value; docs/rheology.md). The theory and the virtual chute both take nu from here. Defined only
+    for delta1 < theta < delta2, where it is positive; outside, the equations are ill-posed and this
+    raises PhysicsDomainError.
     """
     mat = get_material(material)
     th = math.radians(float(mat.check_angle(theta_deg)))
     hs = float(mat.hstop_m(theta_deg))
-    return (2.0 / 9.0) * (hs / mat.beta) * math.sqrt(GRAVITY_M_S2) * math.sin(th) / math.sqrt(math.cos(th))
+    nu = (2.0 / 9.0) * (hs / mat.beta) * math.sqrt(GRAVITY_M_S2) * math.sin(th) / math.sqrt(math.cos(th))
+    return nu if mat.nu_factor == 1.0 else mat.nu_factor * nu
 
 
 # =============================================================================== base state

@@ -1,7 +1,7 @@
 """The ``granchute`` command line: parse, call the library, print.
 
 One module per subcommand (``theory``, ``simulate``, ``campaign``, ``analyze``, ``plan``, ``report``,
-``convert``),
+``convert``, ``calibrate``, ``fit-rheology``),
 each with ``add_arguments`` and ``run``; ``run`` imports the library it needs, so that ``granchute
 theory`` never imports the signal chain and ``granchute analyze`` never imports the virtual chute.
 :mod:`granchute.cli._common` holds what they share. The commands are described in docs/cli.md.
@@ -17,7 +17,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from granchute.cli import analyze, calibrate, campaign, convert, plan, report, simulate, theory
+from granchute.cli import analyze, calibrate, campaign, convert, fit_rheology, plan, report, simulate, theory
 from granchute.cli._common import (
     EXIT_BROKEN_PIPE,
     EXIT_ERROR,
@@ -38,7 +38,7 @@ from granchute.cli._common import (
 __all__ = ["COMMANDS", "Command", "UsageError", "build_parser", "float_list", "main", "print_json"]
 
 COMMANDS: list[Command] = [theory.COMMAND, simulate.COMMAND, campaign.COMMAND, analyze.COMMAND, plan.COMMAND,
-                           report.COMMAND, convert.COMMAND, calibrate.COMMAND]
+                           report.COMMAND, convert.COMMAND, calibrate.COMMAND, fit_rheology.COMMAND]
 """The subcommands, in the order ``granchute --help`` lists them."""
 
 
