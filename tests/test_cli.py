@@ -40,7 +40,7 @@ def test_python_dash_m_runs_the_command():
 
 def test_every_command_is_registered_with_a_runner():
     assert [c.name for c in COMMANDS] == ["theory", "simulate", "campaign", "analyze", "plan", "report", "convert",
-                                          "calibrate"]
+                                          "calibrate", "fit-rheology"]
     assert all(isinstance(c, Command) and callable(c.run) for c in COMMANDS)
 
 

@@ -27,7 +27,8 @@ def table(tmp_path):
     for th in (26.0, 29.0):
         for F in (1.0, 1.1, 1.2, 1.3):
             fc = theory.cutoff_frequency_hz(theory.flow_state(mat, th, froude=F, alpha=1.25))
-            rows.append({"theta_deg": th, "froude": F, "froude_err": 0.002, "cutoff_hz": fc, "cutoff_err_hz": 0.01 * fc})
+            rows.append({"theta_deg": th, "froude": F, "froude_err": 0.002, "cutoff_hz": fc,
+                         "cutoff_err_hz": 0.01 * fc})
     st = theory.flow_state(mat, 29.0, froude=1.2, alpha=1.25)
     rows.append({"theta_deg": 29.0, "froude": 1.2, "frequency_hz": 3.0,
                  "phase_velocity_m_s": float(theory.dispersion(st, [3.0]).phase_velocity_m_s[0]),

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-PAGES = ("index", "physics", "solver", "signal", "cycles", "formats", "cli", "performance", "api")
+PAGES = ("index", "physics", "rheology", "solver", "signal", "cycles", "formats", "cli", "performance", "api")
 
 
 def test_pages_exist():

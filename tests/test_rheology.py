@@ -77,7 +77,8 @@ def test_material_tables_and_scenes_accept_nu_factor(tmp_path):
 
     p = tmp_path / "s.toml"
     p.write_text('[flow]\ntheta_deg = 29.0\nfroude = 1.0\n[flow.material]\nbase = "glass-beads"\nnu_factor = 1.4\n'
-                 "[forcing]\nfrequency_hz = 3.0\namplitude_mm = 0.05\n[probes]\nx_m = [0.06, 0.66]\n[record]\nduration_s = 1.0\nfs_hz = 1000\n")
+                 "[forcing]\nfrequency_hz = 3.0\namplitude_mm = 0.05\n[probes]\nx_m = [0.06, 0.66]\n"
+                 "[record]\nduration_s = 1.0\nfs_hz = 1000\n")
     scene = load_scene(p)
     assert scene.material.nu_factor == 1.4
     state = scene.flow_state()
@@ -274,9 +275,8 @@ def test_campaign_outdir_reader(tmp_path):
 @pytest.fixture(scope="module")
 def campaigns(tmp_path_factory):
     pytest.importorskip("numba", reason="the virtual campaigns run the numba stepper; install granchute[fast]")
-    from tests.conftest import ROOT
-
     from granchute.campaign import run_campaign
+    from tests.conftest import ROOT
 
     out = {}
     for name in ("nu1.4", "nu1", "alpha1.25"):

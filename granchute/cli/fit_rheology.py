@@ -21,7 +21,7 @@ def _names(text: str) -> list[str]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The arguments of ``granchute fit-rheology`` (docs/cli.md)."""
+    """The arguments of ``granchute fit-rheology`` (docs/rheology.md)."""
     p.add_argument("sources", nargs="+", metavar="SOURCE",
                    help="campaign OUTDIR(s) (their flows.csv) or CSV table(s) of measured cutoffs")
     p.add_argument("--fit", type=_names, default=["nu_factor", "alpha"],
