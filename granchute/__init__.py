@@ -3,8 +3,8 @@
 The public faces are re-exported here and loaded on first use (PEP 562), so that importing
 granchute costs nothing and has no side effects: ``granchute analyze`` never loads the theory, and
 no command loads the virtual chute unless it runs one. Modules: ``materials``, ``theory``,
-``recording``, ``calibration``, ``optics``, ``signal``, ``dispersion``, ``threshold``, ``chute``,
-``scene``, ``campaign``, ``planner``, ``plots``, ``report``. The user's method reference is in ``docs/``.
+``recording``, ``calibration``, ``optics``, ``signal``, ``dispersion``, ``threshold``, ``rheology``,
+``chute``, ``scene``, ``campaign``, ``planner``, ``plots``, ``report``. The user's method reference is in ``docs/``.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ _FACES = {
     "flow_state": "granchute.theory",
 }
 _MODULES = ("materials", "theory", "recording", "calibration", "optics", "signal", "dispersion", "threshold",
-            "chute", "scene", "campaign", "planner", "plots", "report", "errors")
+            "rheology", "chute", "scene", "campaign", "planner", "plots", "report", "errors")
 
 __all__ = [  # noqa: RUF022 - faces, then modules
     "GLASS_BEADS", "MATERIALS", "SAND", "DataQualityWarning", "GranchuteError", "Material", "OptionError",
@@ -43,7 +43,7 @@ __all__ = [  # noqa: RUF022 - faces, then modules
     "critical_thickness_m", "cutoff_frequency_hz", "flow_state", "get_material", "read_recording",
     "write_recording",
     "calibration", "campaign", "chute", "dispersion", "errors", "materials", "optics", "planner", "plots",
-    "recording", "report", "scene", "signal", "theory", "threshold",
+    "recording", "report", "rheology", "scene", "signal", "theory", "threshold",
 ]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
