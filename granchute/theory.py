@@ -17,8 +17,8 @@ Two models are offered:
     Re = u0 sqrt(h0) / nu, and the dispersion relation gains -(i/Re) k^2 (w - k): a cubic in k.
     **Convention:** nu = (2/9) (h_stop(theta)/beta) sqrt(g) sin(theta)/sqrt(cos(theta)), Gray &
     Edwards' formula evaluated with the material's own beta and h_stop in the paper's sqrt(g h)
-    velocity-law convention (docs/physics.md, "Viscous term"). This gives f_c = 8.37 Hz for glass beads
-    at 29 deg, F = 1.02.
+    velocity-law convention (docs/physics.md, "Viscous term"), times the material's ``nu_factor``
+    (default 1; docs/rheology.md). This gives f_c = 8.37 Hz for glass beads at 29 deg, F = 1.02.
 
 The branch of the spatial problem k(w) is *defined* as the continuation of k = w/c0 from w -> 0
 (the kinematic wave). :func:`spatial_branch` follows it for any real w >= 0 with a vectorised
