@@ -18,11 +18,11 @@ from typing import Any
 
 import pandas as pd
 
-from granchute._fileio import atomic_path, atomic_write_text, json_safe
-from granchute.campaign._executors import DaskExecutor, LocalExecutor, make_executor
+from granchute._fileio import json_safe
+from granchute.campaign._executors import DaskExecutor, LocalExecutor, make_executor, sigterm_interrupts
 from granchute.campaign._reduce import flows_frame, thresholds_from_flows
 from granchute.campaign._schema import conform
-from granchute.campaign._store import RunStore, prepare_outdir
+from granchute.campaign._store import OutdirLock, RunStore, open_store, write_outputs
 from granchute.campaign._sweep import Campaign, RunSpec, load_campaign
 from granchute.errors import GranchuteError, SceneError
 from granchute.threshold import Threshold
@@ -178,26 +178,23 @@ def _execute_all(specs: list[RunSpec], results: dict[int, pd.DataFrame], store: 
         while inflight:
             for fut in ex.wait(inflight):
                 key, spec = inflight.pop(fut)
-                df = fut.result()
+                df = ex.result(fut)
                 store.write(spec.index, df)
                 results[spec.index] = df
                 bar.update(1)
                 submit_next(key)
     finally:
         bar.close()
-        ex.close()
 
 
-def _write_results(out: Path, flows: pd.DataFrame, thresholds: list[Threshold]) -> None:
-    """OUTDIR/flows.csv, thresholds.csv and result.json, each written atomically."""
+def _write_results(out: Path, campaign: Campaign, flows: pd.DataFrame, thresholds: list[Threshold]) -> None:
+    """OUTDIR/flows.csv, thresholds.csv and result.json, each written atomically and recorded as this campaign's."""
     from granchute.threshold import thresholds_frame
 
-    with atomic_path(out / "flows.csv") as tmp:
-        flows.to_csv(tmp, index=False)
-    with atomic_path(out / "thresholds.csv") as tmp:
-        thresholds_frame(thresholds).to_csv(tmp, index=False)
-    atomic_write_text(out / "result.json", json.dumps(json_safe({"angles": [t.to_dict() for t in thresholds]}),
-                                                      indent=2, allow_nan=False))
+    doc = json.dumps(json_safe({"angles": [t.to_dict() for t in thresholds]}), indent=2, allow_nan=False)
+    write_outputs(out, campaign, {"flows.csv": flows.to_csv(index=False),
+                                  "thresholds.csv": thresholds_frame(thresholds).to_csv(index=False),
+                                  "result.json": doc})
 
 
 def run_campaign(campaign: Campaign | str | Path, outdir: str | Path, *, resume: bool = False,
@@ -239,16 +236,23 @@ def run_campaign(campaign: Campaign | str | Path, outdir: str | Path, *, resume:
         specs = camp.runs()
     except SceneError as exc:
         raise SceneError(f"{'campaign' if isinstance(campaign, Campaign) else campaign}: {exc}") from exc
-    prepare_outdir(out, camp, resume)
-    store = RunStore(out)
-    results = store.done() if resume else {}
-    if results:
-        log.info("resuming: %d of %d runs already finished", len(results), len(specs))
     n_flows = len({s.flow_key for s in specs})
-    ex = make_executor(scheduler, workers, n_flows, scheduler_timeout_s)
-    _execute_all(specs, results, store, ex, experiment, progress=progress)
-    runs = pd.concat([results[i] for i in sorted(results)], ignore_index=True) if results else pd.DataFrame()
-    flows = flows_frame(runs)
-    thresholds = thresholds_from_flows(flows, runs) if not flows.empty else []
-    _write_results(out, flows, thresholds)
+    ex = make_executor(scheduler, workers, n_flows, scheduler_timeout_s)  # an unreachable scheduler: nothing written
+    try:
+        with OutdirLock(out):
+            store, results = open_store(out, camp, [s.index for s in specs], resume=resume)
+            if results:
+                log.info("resuming: %d of %d runs already finished", len(results), len(specs))
+            with sigterm_interrupts():
+                try:
+                    _execute_all(specs, results, store, ex, experiment, progress=progress)
+                except BaseException:
+                    ex.abort()  # SIGTERM, SIGINT, a failed run: the workers end now
+                    raise
+            runs = pd.concat([results[i] for i in sorted(results)], ignore_index=True) if results else pd.DataFrame()
+            flows = flows_frame(runs)
+            thresholds = thresholds_from_flows(flows, runs) if not flows.empty else []
+            _write_results(out, camp, flows, thresholds)
+    finally:
+        ex.close()
     return CampaignResult(runs=runs, flows=flows, thresholds=thresholds, outdir=out)
