@@ -78,6 +78,58 @@ def _execute(spec: RunSpec, speed_guess: float | None, source: str | None,
     return conform(df)
 
 
+def _precheck(specs: list[RunSpec], *, allow_large: bool, where: str) -> None:
+    """Every run's physics and plan checks and its cost, before anything is written.
+
+    Each run's scene is planned (base state, inclination range, forcing, flow path and solver
+    grid, :func:`granchute.scene.plan`) and its cost estimated (:func:`granchute.scene._cost.check_cost`);
+    the forcing frequency must lie below the Nyquist frequency of the record and the record hold
+    two periods of it.
+
+    Raises
+    ------
+    SceneError
+        Naming the first run that fails, its values, and the check's message.
+    """
+    from granchute import scene as scene_mod
+    from granchute.scene._cost import check_cost
+
+    for spec in specs:
+        flow = (f", froude={spec.froude:g}" if spec.froude is not None else "") + (
+            f", h_mm={spec.h_mm:g}" if spec.h_mm is not None else "")
+        label = f"{where}: run {spec.index} (theta_deg={spec.theta_deg:g}{flow}, frequency_hz={spec.frequency_hz:g})"
+        try:
+            sc = scene_mod.load_scene(spec.scene)
+            if spec.frequency_hz >= sc.fs_hz / 2:
+                raise SceneError(f"frequency_hz = {spec.frequency_hz:g} is not below the Nyquist frequency "
+                                 f"{sc.fs_hz / 2:g} Hz of [record] fs_hz = {sc.fs_hz:g}; raise fs_hz or drop it")
+            if spec.frequency_hz * sc.duration_s < 2:
+                raise SceneError(f"[record] duration_s = {sc.duration_s:g} holds fewer than 2 periods of "
+                                 f"frequency_hz = {spec.frequency_hz:g}; record longer")
+            check_cost(sc, allow_large=allow_large, where="scene")  # before planning: the noise is made there
+            p = scene_mod.plan(sc)
+            check_cost(sc, p, allow_large=allow_large, where="scene")
+            _check_detector(sc, p.state.h_m)
+        except GranchuteError as exc:
+            raise SceneError(f"{label}: {exc}") from exc
+
+
+def _check_detector(sc: Any, h_m: float) -> None:
+    """The detector of a run, set as :func:`granchute.scene.run_scene` sets it (gain raised for thick layers)."""
+    import math
+
+    from granchute.optics import Detector
+
+    try:
+        det = Detector(**sc.detector)
+        if "i0_v" not in sc.detector and math.exp(-h_m / sc.material.la_m) < 0.2:
+            det.for_layer(h_m, la_m=sc.material.la_m)
+    except (TypeError, ZeroDivisionError, OverflowError, GranchuteError) as exc:
+        why = f"{type(exc).__name__}: {exc}"
+        raise SceneError(f"[detector] no detector gain shows a layer of h = {h_m * 1e3:.4g} mm (L_a = "
+                         f"{sc.material.la_m * 1e3:.3g} mm; {why}); lower froude or h_mm") from exc
+
+
 def _speed_from(df: pd.DataFrame) -> float | None:
     """The fundamental's phase velocity a finished run measured (multi-probe fit first), for the next run."""
     if df.empty:
@@ -199,7 +251,8 @@ def _write_results(out: Path, campaign: Campaign, flows: pd.DataFrame, threshold
 
 def run_campaign(campaign: Campaign | str | Path, outdir: str | Path, *, resume: bool = False,
                  scheduler: str | None = None, workers: int | None = None, progress: bool = True,
-                 experiment: ExperimentFn = run_experiment, scheduler_timeout_s: float = 10.0) -> CampaignResult:
+                 experiment: ExperimentFn = run_experiment, scheduler_timeout_s: float = 10.0,
+                 allow_large: bool = False) -> CampaignResult:
     """Run (or resume) a campaign, storing each run as it completes, then extrapolate the thresholds.
 
     Parameters
@@ -220,11 +273,14 @@ def run_campaign(campaign: Campaign | str | Path, outdir: str | Path, *, resume:
         ``(scene, speed_guess_m_s, speed_guess_source) -> rows``; the default simulates and analyses.
     scheduler_timeout_s : float
         How long to wait for a Dask scheduler before giving up.
+    allow_large : bool, keyword-only
+        Run scenes whose estimated memory or time is above the limits (:mod:`granchute.scene._cost`).
 
     Raises
     ------
     SceneError
-        For an invalid campaign or run scene (checked before anything is written).
+        For an invalid campaign, or a run whose scene, physics, plan or cost fails its check (every
+        run is checked before anything is written).
     CampaignError
         For an OUTDIR holding other results, or an unreachable scheduler.
     OptionError
@@ -232,10 +288,13 @@ def run_campaign(campaign: Campaign | str | Path, outdir: str | Path, *, resume:
     """
     camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
     out = Path(outdir)
+    where = "campaign" if isinstance(campaign, Campaign) else str(campaign)
     try:
         specs = camp.runs()
     except SceneError as exc:
-        raise SceneError(f"{'campaign' if isinstance(campaign, Campaign) else campaign}: {exc}") from exc
+        raise SceneError(f"{where}: {exc}") from exc
+    if experiment is run_experiment:  # a virtual experiment: its scenes are planned and costed first
+        _precheck(specs, allow_large=allow_large, where=where)
     n_flows = len({s.flow_key for s in specs})
     ex = make_executor(scheduler, workers, n_flows, scheduler_timeout_s)  # an unreachable scheduler: nothing written
     try:

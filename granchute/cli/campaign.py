@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from granchute.cli._common import Command, print_json
 
@@ -17,6 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 "
                    "(needs granchute[distributed]); default: a process pool on this machine")
     p.add_argument("--workers", type=int, help="local worker processes (default: the machine's cores)")
+    p.add_argument("--allow-large", action="store_true", help="run scenes whose estimated memory or time "
+                   "exceeds the limits (refused otherwise, before anything is written)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout (the angles' thresholds)")
 
@@ -31,9 +34,16 @@ def _value(v: float | None, e: float | None, scale: float = 1.0, unit: str = "")
 def run(args: argparse.Namespace) -> int:
     """Run (or resume) the campaign and print each angle's threshold."""
     from granchute.campaign import run_campaign
+    from granchute.campaign._executors import Interrupted
 
-    result = run_campaign(args.campaign, args.outdir, resume=args.resume, scheduler=args.scheduler,
-                          workers=args.workers, progress=not args.no_progress)
+    try:
+        result = run_campaign(args.campaign, args.outdir, resume=args.resume, scheduler=args.scheduler,
+                              workers=args.workers, progress=not args.no_progress, allow_large=args.allow_large)
+    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM (Interrupted): the workers are ended already
+        term = isinstance(exc, Interrupted)
+        print(f"granchute campaign: interrupted by {'SIGTERM' if term else 'SIGINT'}; the finished runs are stored "
+              f"in {args.outdir}: continue with --resume", file=sys.stderr)
+        return 143 if term else 130
     doc = result.to_dict()
     if args.json:
         print_json(doc)

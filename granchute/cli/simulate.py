@@ -22,6 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--froude", type=float, help="override [flow] froude")
     p.add_argument("--frequency-hz", type=float, help="override [forcing] frequency_hz")
     p.add_argument("--seed", type=int, help="override [record] seed")
+    p.add_argument("--allow-large", action="store_true", help="run a scene whose estimated memory or time "
+                   "exceeds the limits (refused otherwise)")
     p.add_argument("--json", action="store_true", help="print the plan summary as JSON on stdout")
 
 
@@ -29,12 +31,15 @@ def run(args: argparse.Namespace) -> int:
     """Load the scene, apply the overrides, run it and write the recording."""
     from granchute import scene
     from granchute.recording import write_recording
+    from granchute.scene._cost import check_cost
 
     sc = scene.load_scene(args.scene)
     overrides = {k: getattr(args, k) for k in _OVERRIDES if getattr(args, k) is not None}
     if overrides:
         sc = sc.with_overrides(**overrides)
+    check_cost(sc, allow_large=args.allow_large, where=args.scene)  # the record's size, before planning
     p = scene.plan(sc)
+    check_cost(sc, p, allow_large=args.allow_large, where=args.scene)  # and the solver's cells x steps
     print(f"granchute simulate: {p.path} flow path: {p.reason}", file=sys.stderr)  # the run log: which path, why
     rec = scene.run_scene(p)
     write_recording(rec, args.output)
