@@ -137,12 +137,14 @@ class RunStore:
             written twice, an empty or corrupt file, or one of another campaign (when the store
             has a fingerprint); the message names the file and the way out.
         """
-        out: dict[int, pd.DataFrame] = {}
+        if not self.dir.exists():
+            return {}
         if not self.dir.is_dir():
-            return out
+            raise CampaignError(f"{self.dir} is not a folder of run files granchute writes; move it away, or give "
+                                f"another -o OUTDIR")
         allowed = None if indices is None else set(indices)
         seen: dict[int, Path] = {}
-        for p in sorted(self.dir.iterdir()):
+        for p in sorted(self.dir.iterdir()):  # every name checked before any file is read
             if p.name.startswith("."):  # an interrupted atomic write's temporary file
                 continue
             m = _RUN_NAME.fullmatch(p.name)
@@ -157,8 +159,7 @@ class RunStore:
                 raise CampaignError(f"run {idx} is stored twice ({seen[idx].name} and {p.name}) in {self.dir}; "
                                     f"delete one (--resume computes a deleted run again)")
             seen[idx] = p
-            out[idx] = self._read(p, idx)
-        return out
+        return {idx: self._read(p, idx) for idx, p in sorted(seen.items())}
 
     def _read(self, p: Path, idx: int) -> pd.DataFrame:
         """One run file, its tag checked against the store's fingerprint and the file's index."""
