@@ -1,9 +1,11 @@
 """FFT backend of the signal chain: pyfftw with reused plans and cached wisdom, scipy.fft as fallback.
 
-Nothing happens at import: pyfftw is imported, wisdom is read and plans are built on the first
-transform that needs them. Wisdom is process-global in FFTW; granchute reads it once from
-``<cache>/fftw-wisdom-<version>.txt`` and writes it back (atomically) when a new ``FFTW_MEASURE``
-plan was made (``<cache>`` is :func:`granchute._runtime.cache_dir`).
+Nothing happens at import: pyfftw is imported and plans are built on the first transform that
+needs them. Plans are made with ``FFTW_ESTIMATE`` (:data:`_PLANNER`): chosen without timing, they
+are the same in every process, so the same campaign gives the same bits on the same machine.
+Only with ``_PLANNER = "FFTW_MEASURE"`` is wisdom used: process-global in FFTW, read once from
+``<cache>/fftw-wisdom-<version>.txt`` and written back (atomically) when a new measured plan was
+made (``<cache>`` is :func:`granchute._runtime.cache_dir`).
 
 Threads: the first import of pyfftw, the planning and the wisdom files are serialised by one
 lock (FFTW's planner is not thread-safe). Plans (``pyfftw.FFTW`` objects, with their input and
@@ -35,7 +37,12 @@ _LOCK = threading.RLock()
 _LOCAL = threading.local()
 """``_LOCAL.plans``: this thread's plans, keyed by (shape, dtype string)."""
 _MEASURE_MAX = 1 << 16
-"""Transforms up to this length are planned with FFTW_MEASURE (cheap there, cached as wisdom)."""
+"""With ``_PLANNER = "FFTW_MEASURE"``, transforms up to this length are measured (and cached as wisdom)."""
+_PLANNER = "FFTW_ESTIMATE"
+"""FFTW's planner flag. ``FFTW_ESTIMATE`` picks the plan by heuristics, without timing and without
+wisdom, so that a transform gives the same bits in every process and every run: with
+``FFTW_MEASURE`` the plan is chosen by timing candidates, so two runs of the README's campaign gave
+F_c differing by 6e-14 relative and its error by 1e-11 (docs/performance.md, "FFT backend")."""
 
 
 def cache_dir() -> Path:
@@ -160,9 +167,10 @@ def _plan(shape: tuple[int, ...], dtype: np.dtype[Any]) -> Any:
 def _new_plan(shape: tuple[int, ...], dtype: np.dtype[Any]) -> Any:
     pyfftw = _pyfftw()
     with _LOCK:
-        _load_wisdom(pyfftw)
         n = shape[-1]
-        flag = "FFTW_MEASURE" if n <= _MEASURE_MAX else "FFTW_ESTIMATE"
+        flag = "FFTW_MEASURE" if _PLANNER == "FFTW_MEASURE" and n <= _MEASURE_MAX else "FFTW_ESTIMATE"
+        if flag == "FFTW_MEASURE":  # wisdom would hand measured plans to ESTIMATE too: read only when measuring
+            _load_wisdom(pyfftw)
         a = pyfftw.empty_aligned(shape, dtype=dtype)
         cdt = np.complex64 if dtype == np.float32 else np.complex128
         b = pyfftw.empty_aligned((*shape[:-1], n // 2 + 1), dtype=cdt)
