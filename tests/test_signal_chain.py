@@ -349,7 +349,7 @@ def test_sand_like_log_bias_measured_and_removed_by_block_averaging(r):
 
 
 # ------------------------------------------------------------------ FFT backend
-def test_fft_backend_matches_numpy_and_caches_wisdom_only_on_use(tmp_path):
+def test_fft_backend_matches_numpy_and_writes_no_wisdom(tmp_path):
     from granchute import fft
 
     x = RNG.normal(size=(3, 4800))
@@ -363,8 +363,7 @@ def test_fft_backend_matches_numpy_and_caches_wisdom_only_on_use(tmp_path):
     code = "import numpy as np; from granchute import fft; fft.rfft(np.ones(1024)); print(fft.backend())"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.returncode == 0
-    if out.stdout.strip() == "pyfftw":
-        assert list((tmp_path / "cache").glob("fftw-wisdom-*.txt"))
+    assert not (tmp_path / "cache").exists()  # FFTW_ESTIMATE plans: no wisdom read or written
 
 
 def test_data_quality_warning_collected_in_analysis():
