@@ -18,6 +18,7 @@ no worker behind.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import signal
 import sys
@@ -142,9 +143,11 @@ class DaskExecutor:
 
         self.address = address
         self.client: Any = None
+        self._levels = _quiet_distributed()
         try:
             self.client = Client(address, timeout=f"{timeout_s}s")
         except Exception as exc:  # OSError, TimeoutError, ValueError (a malformed address), TLS setup
+            _restore_levels(self._levels)
             raise CampaignError(
                 f"cannot reach the Dask scheduler at {address!r} within {timeout_s:g} s ({exc}); start one "
                 f"(`dask scheduler`) or drop --scheduler to run on this machine's cores"
@@ -188,10 +191,34 @@ class DaskExecutor:
             with contextlib.suppress(Exception):  # a scheduler already gone: nothing left to close
                 self.client.close(timeout=5)
             self.client = None
+            _restore_levels(self._levels)
 
     def abort(self) -> None:
         """Close the client: the cluster drops this client's tasks."""
         self.close()
+
+
+def _quiet_distributed() -> dict[str, int]:
+    """Silence distributed's client-side loggers (a lost scheduler is reported once, by the campaign).
+
+    Left as they are when granchute logs at DEBUG (``--debug``). Returns the levels to restore.
+    """
+    if logging.getLogger("granchute").isEnabledFor(logging.DEBUG):
+        return {}
+    import distributed  # noqa: F401  (its logging configuration first)
+
+    names = ["distributed", *(n for n, lg in logging.root.manager.loggerDict.items()
+                              if n.startswith("distributed.") and isinstance(lg, logging.Logger))]
+    levels = {n: logging.getLogger(n).level for n in names}
+    for n in names:
+        logging.getLogger(n).setLevel(logging.CRITICAL + 1)
+    return levels
+
+
+def _restore_levels(levels: dict[str, int]) -> None:
+    for n, level in levels.items():
+        logging.getLogger(n).setLevel(level)
+    levels.clear()
 
 
 def make_executor(scheduler: str | None, workers: int | None, n_chains: int,
