@@ -148,9 +148,11 @@ class DaskExecutor:
             self.client = Client(address, timeout=f"{timeout_s}s")
         except Exception as exc:  # OSError, TimeoutError, ValueError (a malformed address), TLS setup
             _restore_levels(self._levels)
+            tls = ("; a tls:// scheduler needs Dask's TLS settings (DASK_DISTRIBUTED__COMM__TLS__CA_FILE, "
+                   "..._TLS__CLIENT__CERT, ..._TLS__CLIENT__KEY)" if address.startswith("tls://") else "")
             raise CampaignError(
                 f"cannot reach the Dask scheduler at {address!r} within {timeout_s:g} s ({exc}); start one "
-                f"(`dask scheduler`) or drop --scheduler to run on this machine's cores"
+                f"(`dask scheduler`) or drop --scheduler to run on this machine's cores{tls}"
             ) from exc
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
