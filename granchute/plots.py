@@ -344,7 +344,8 @@ def _pm(value: float, err: float | None, scale: float = 1.0, unit: str = "") -> 
 
 
 def plot_neutral_curves(flows: pd.DataFrame, fits: Mapping[str, Any] | None = None,
-                        theory: pd.DataFrame | None = None, *, title: str = "") -> Figure:
+                        theory: pd.DataFrame | None = None, *, title: str = "",
+                        reported_err: Mapping[str, float | None] | None = None) -> Figure:
     """Neutral curves f_c(h) and f_c(F) with the extrapolating fits (paper figures 12 and 14).
 
     Parameters
@@ -357,6 +358,10 @@ def plot_neutral_curves(flows: pd.DataFrame, fits: Mapping[str, Any] | None = No
         ``h_m, froude, cutoff_frequency_hz`` of the theory's neutral curve.
     title : str
         The angle (e.g. ``"θ = 29°"``), on both panels.
+    reported_err : mapping, optional
+        The reported threshold errors keyed ``thickness`` [m] and ``froude`` (the even fit's
+        statistics with its truncation, :class:`granchute.threshold.Threshold`): the even fit's
+        legend gives these, not its statistical error alone.
     """
     fig, ax = _fig(2, 1, size=(5.0, 3.8))
     ok = flows["cutoff_frequency_hz"].notna()
@@ -370,8 +375,12 @@ def plot_neutral_curves(flows: pd.DataFrame, fits: Mapping[str, Any] | None = No
         for form, style in (("even", "--"), ("quadratic", ":")):
             fit = (fits or {}).get(f"{name}_{form}")
             if fit is not None:
+                err = fit.intercept_err
+                note = ""
+                if form == "even" and (reported_err or {}).get(name) is not None:
+                    err, note = (reported_err or {})[name], " (with truncation)"
                 a.plot(fit.predict(fs) * scale, fs, style, lw=1,
-                       label=f"fit {form}: threshold {_pm(fit.intercept, fit.intercept_err, scale, unit)}")
+                       label=f"fit {form}: threshold {_pm(fit.intercept, err, scale, unit)}{note}")
         if theory is not None:
             a.plot(theory[col] * scale, theory["cutoff_frequency_hz"], "-", lw=1, color="0.3", label="theory")
         a.set(xlabel=lab, ylabel="f_c [Hz]", ylim=(0, None))
@@ -411,11 +420,12 @@ def plot_stability_diagram(measured: pd.DataFrame, theory: Mapping[str, pd.DataF
         for name, c in (theory or {}).items():
             a.plot(c["theta_deg"], c[col] * scale, "-", lw=1, label=name)
         if j == 0:
-            for (name, c), style in zip((deposits or {}).items(), ("-.", (0, (5, 2, 1, 2, 1, 2))), strict=False):
-                a.plot(c["theta_deg"], c["h_m"] * 1e3, linestyle=style, color="0.35", lw=1.2, label=name)
+            for (name, c), style, colour in zip((deposits or {}).items(), ("-.", (0, (5, 2, 1, 2, 1, 2))),
+                                                 ("0.3", "tab:brown"), strict=False):
+                a.plot(c["theta_deg"], c["h_m"] * 1e3, linestyle=style, color=colour, lw=1.2, label=name)
         a.set(xlabel="θ [deg]", ylabel=lab)
         if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=7)
+            a.legend(fontsize=7, loc="lower left" if j == 0 else "center right")
     ax[0, 0].set_yscale("log")
     ax[0, 0].set_title("stability diagram (θ, h): unstable above")
     ax[0, 1].set_title("stability diagram (θ, F): unstable above")

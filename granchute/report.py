@@ -175,7 +175,9 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
         h_lo = max(hc, float(mat.min_flowing_thickness_m(th.theta_deg))) * (1 + 1e-9)
         hs = h_lo + (float(fl["h_m"].max()) * 1.1 - h_lo) * np.linspace(0, 1, 80) ** 2
         nc = theory.neutral_curve(mat, th.theta_deg, hs, alpha=alpha).to_frame()
-        written += plots.save_figure(plots.plot_neutral_curves(fl, th.fits, nc, title=where),
+        written += plots.save_figure(plots.plot_neutral_curves(
+            fl, th.fits, nc, title=where,
+            reported_err={"thickness": th.critical_thickness_err_m, "froude": th.critical_froude_err}),
                                      figs / f"neutral_curves_{tag}", pdf=pdf)
         written.append(_write_csv(nc, figs / f"theory_neutral_curve_{tag}.csv"))
 
