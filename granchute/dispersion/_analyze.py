@@ -79,7 +79,7 @@ def analyze_recording(
     margin_min: float = 0.25,
     broadband: bool = True,
     chunks: Iterable[NDArray[Any]] | None = None,
-    chunk_samples: int = 1 << 20,
+    chunk_samples: int | None = None,
 ) -> DispersionTable:
     """The whole chain on one recording: counts → δh → harmonics → σ(f), v_φ(f).
 
@@ -109,7 +109,8 @@ def analyze_recording(
         Blocks of counts (n_probes, m) to read instead of ``rec.intensity`` (bounded memory);
         ``rec`` then supplies the metadata only (see :func:`analyze_file`).
     chunk_samples : int, keyword-only
-        Samples per probe read at a time.
+        Samples per probe read at a time from a memory-mapped intensity (default 2**20; an array
+        in memory is read as one piece).
 
     Returns
     -------

@@ -166,7 +166,7 @@ def counts_to_dh(
     precision: Literal["auto", "float32", "float64"] = "auto",
     nonpositive: Literal["mask", "raise"] = "mask",
     t0_s: float = 0.0,
-    chunk_samples: int = _CHUNK_SAMPLES,
+    chunk_samples: int | None = None,
     source: str = "recording",
     probe_x_m: ArrayLike | None = None,
 ) -> DeltaH:
@@ -207,7 +207,8 @@ def counts_to_dh(
     t0_s : float, keyword-only
         Time of the first sample [s].
     chunk_samples : int, keyword-only
-        Samples per probe read at a time (a multiple of ``block`` is used).
+        Samples per probe read at a time from a memory-mapped array (a multiple of ``block`` is
+        used; default 2**20). An array in memory is one piece unless it is given.
     source : str, keyword-only
         Name used in messages.
     probe_x_m : array_like, keyword-only
@@ -312,12 +313,16 @@ def _check_rate_and_block(fs_hz: float, block: int | Literal["auto"], source: st
 
 
 def _open_chunks(intensity: ArrayLike | Iterable[NDArray[Any]], b: int,
-                 chunk_samples: int) -> tuple[Iterable[NDArray[Any]], np.dtype[Any]]:
+                 chunk_samples: int | None) -> tuple[Iterable[NDArray[Any]], np.dtype[Any]]:
     """The counts as an iterable of (n_probes, m) chunks, and their dtype."""
     if isinstance(intensity, np.ndarray) or not isinstance(intensity, Iterable) or hasattr(intensity, "shape"):
         arr = intensity if hasattr(intensity, "shape") else np.asarray(intensity)
         if arr.ndim == 1:  # type: ignore[union-attr]
             arr = arr[np.newaxis, :]  # type: ignore[index]
+        if chunk_samples is None:
+            # Samples already in memory are one piece (views, no copy; the cache-sized sub-pieces
+            # bound the working set), so per-piece bookkeeping such as the flat tops runs once.
+            chunk_samples = max(1, arr.shape[-1]) if type(arr) is np.ndarray else _CHUNK_SAMPLES  # type: ignore[union-attr]
         chunk = max(b, (chunk_samples // b) * b)
         return _iter_chunks(arr, chunk), np.dtype(arr.dtype)  # type: ignore[union-attr]
     it = iter(intensity)
@@ -600,7 +605,7 @@ def recording_to_dh(rec: Recording, *, chunks: Iterable[NDArray[Any]] | None = N
                     block: int | Literal["auto"] = "auto",
                     precision: Literal["auto", "float32", "float64"] = "auto",
                     nonpositive: Literal["mask", "raise"] = "mask",
-                    chunk_samples: int = _CHUNK_SAMPLES) -> DeltaH:
+                    chunk_samples: int | None = None) -> DeltaH:
     """:func:`counts_to_dh` with the recording's rate, L_a, dark level, ADC range and t0.
 
     ``rec.intensity`` (an array or a read-only memmap) is sliced chunk by chunk; or give
