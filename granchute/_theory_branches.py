@@ -29,18 +29,33 @@ ComplexArray = NDArray[np.complex128]
 
 
 # =============================================================================== argument checks
+FROUDE_MAX = 1e4
+"""Largest Froude number the theory takes: dense granular flows have F of order 1 (the paper's lie in
+0.4-2, Forterre & Pouliquen 2003, fig. 14); far above, the depth-averaged model does not hold and its
+branches lose their floating-point resolution."""
+
+
+ALPHA_MAX = 10.0
+"""Largest shape factor <u^2>/<u>^2 taken: granular velocity profiles give 1 (plug) to 4/3 (linear)."""
+
+
 def _check_froude(froude: ArrayLike) -> float:
     F = float(froude)  # type: ignore[arg-type]
     if not (math.isfinite(F) and F > 0):
         raise PhysicsDomainError(f"froude={froude!r} must be positive and finite (F > 0)")
+    if F > FROUDE_MAX:
+        raise PhysicsDomainError(f"froude={F:g} is above {FROUDE_MAX:g}, far outside dense granular flows (the "
+                                 f"paper's have 0.4 < F < 2) and the depth-averaged theory; give 0 < F <= "
+                                 f"{FROUDE_MAX:g}")
     return F
 
 
 def _check_alpha(alpha: float) -> float:
     a = float(alpha)
-    if not (math.isfinite(a) and a >= 1.0):
+    if not (math.isfinite(a) and 1.0 <= a <= ALPHA_MAX):
         raise PhysicsDomainError(
-            f"alpha={alpha!r} must be >= 1 (alpha = <u^2>/<u>^2: 1 plug flow, 5/4 Bagnold, 4/3 linear)"
+            f"alpha={alpha!r} must be >= 1 and <= {ALPHA_MAX:g} (alpha = <u^2>/<u>^2: 1 plug flow, 5/4 Bagnold, "
+            f"4/3 linear)"
         )
     return a
 

@@ -241,13 +241,26 @@ class Detector:
         """
         if not 0 < level < 1:
             raise PhysicsDomainError(f"level={level!r} must lie in (0, 1)")
-        t = math.exp(-_positive("h_m", h_m) / _positive("la_m", la_m))
+        depth = _positive("h_m", h_m) / _positive("la_m", la_m)
+        if depth > LAYER_MAX_DEPTH:
+            raise PhysicsDomainError(
+                f"h_m={h_m:.4g} m is {depth:.3g} attenuation lengths (L_a = {la_m * 1e3:.3g} mm): the layer lets "
+                f"through exp(-{depth:.3g}) of the light, below the exp(-{LAYER_MAX_DEPTH:g}) = "
+                f"{math.exp(-LAYER_MAX_DEPTH):.0e} a photodetector can read at any gain; simulate a thinner "
+                f"flow (a lower froude, or theta_deg further above delta1)")
+        t = math.exp(-depth)
         return replace(self, i0_v=level * (self.adc_max_v - self.dark_v) / t)
 
     def to_dict(self) -> dict[str, Any]:
         """The settings as a plain dict (stored as ``detector_json`` in recordings)."""
         return {k: (int(v) if isinstance(v, np.integer) else v) for k, v in asdict(self).items()}
 
+
+LAYER_MAX_DEPTH = 20.0
+"""Thickest layer :meth:`Detector.for_layer` sets a gain for, in attenuation lengths h/L_a: its
+transmission exp(-20) = 2e-9 is nine decades below the light through a bare plate, about the range a
+photodiode and a switched-gain amplifier span (the paper's layers are below 2 L_a, Forterre &
+Pouliquen 2003, fig. 4)."""
 
 _KAISER_BETA = 8.0
 

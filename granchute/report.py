@@ -139,7 +139,14 @@ def write_campaign_report(outdir: str | Path, figdir: str | Path, *, pdf: bool =
     spec_path = out / "campaign.json"
     if not spec_path.exists():
         raise CampaignError(f"{out}: no campaign.json; give a folder written by `granchute campaign -o`")
-    spec = json.loads(spec_path.read_text())
+    try:
+        spec = json.loads(spec_path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CampaignError(f"{spec_path}: not valid JSON ({exc}); it is granchute's record of the campaign: "
+                            f"restore it, or run the campaign again into a new -o OUTDIR") from exc
+    if not isinstance(spec, dict) or not isinstance(spec.get("base"), dict):
+        raise CampaignError(f"{spec_path}: not a campaign record (no 'base' scene); give a folder written by "
+                            f"`granchute campaign -o`")
     runs_map = RunStore(out).done()
     if not runs_map:
         raise CampaignError(f"{out}: no finished runs; run or resume the campaign first")

@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize
 
 from granchute._theory_branches import (
+    FROUDE_MAX,
     Coefficients,
     _check_alpha,
     _check_froude,
@@ -85,6 +86,10 @@ __all__ = [
 Model = Literal["inviscid", "viscous"]
 MODELS: tuple[Model, ...] = ("inviscid", "viscous")
 """Registered flow models; ``"viscous"`` (the one with a cutoff) is the default everywhere."""
+
+FREQUENCY_MIN_HZ = 1e-9
+"""Smallest non-zero frequency :func:`dispersion` takes [Hz]: below about 1e-25 Hz the branch's
+dimensionless wavenumbers underflow; 1e-9 Hz (a period of 32 years) leaves a wide margin."""
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -401,6 +406,11 @@ def flow_state(material: Material | str, theta_deg: float, *, froude: float | No
             if not (math.isfinite(u) and u > 0):
                 raise PhysicsDomainError(f"u_m_s={u_m_s!r} must be a positive velocity (the flow goes downhill)")
         F = u / math.sqrt(GRAVITY_M_S2 * h * cos_t)
+        if not (math.isfinite(F) and 0 < F <= FROUDE_MAX):
+            given = f"h_m={h_m!r}" + ("" if u_m_s is None else f", u_m_s={u_m_s!r}")
+            raise PhysicsDomainError(f"{given} gives a Froude number F = {F:g}, outside (0, {FROUDE_MAX:g}] where "
+                                     f"the theory holds (the paper's flows have 0.4 < F < 2); give a thickness "
+                                     f"[m] and velocity [m/s] of a dense granular flow")
     coeffs = pouliquen_coefficients(mat, th, F, convention=convention)
     nu = viscosity_m32_s(mat, th) if model == "viscous" else 0.0
     return FlowState(theta_deg=th, h_m=h, u_m_s=u, froude=F, coeffs=coeffs, alpha=al, model=model,
@@ -461,6 +471,11 @@ def dispersion(state: FlowState, frequency_hz: ArrayLike) -> DispersionCurve:
     """
     f = np.atleast_1d(np.asarray(frequency_hz, dtype=np.float64))
     _check_nonneg("frequency_hz", f)
+    tiny = (f > 0) & (f < FREQUENCY_MIN_HZ)
+    if np.any(tiny):
+        raise PhysicsDomainError(f"frequency_hz={float(f[tiny][0]):g} is below {FREQUENCY_MIN_HZ:g} Hz (a period of "
+                                 f"{1 / FREQUENCY_MIN_HZ / 3.156e7:.0f} years), where the branch cannot be followed "
+                                 f"in floating point; give 0 or frequencies >= {FREQUENCY_MIN_HZ:g} Hz")
     k = spatial_branch(state.omega_dimless(f), froude=state.froude, a=state.coeffs.a, b=state.coeffs.b,
                        alpha=state.alpha, inv_re=state.inv_reynolds)
     return DispersionCurve(frequency_hz=f, k_per_m=k / state.h_m, state=state)

@@ -201,6 +201,8 @@ def _check_finite(obj: Any, path: str, where: str) -> None:
 
 def _sweep_lists(sweep: Mapping[str, Any], where: str) -> dict[str, list[float]]:
     """The ``[sweep]`` lists as floats, refusing unknown keys and non-numeric or empty lists."""
+    if not isinstance(sweep, Mapping):
+        raise SceneError(f"{where}: sweep = {sweep!r} must be a [sweep] table of lists, e.g. froude = [0.8, 1.0]")
     unknown = sorted(set(sweep) - set(SWEEP_KEYS))
     if unknown:
         raise SceneError(f"{where}: unknown [sweep] keys {unknown}; known are {list(SWEEP_KEYS)}")

@@ -30,6 +30,7 @@ from granchute.cli._common import (
     exit_status,
     float_list,
     internal_error_line,
+    memory_error_line,
     one_line,
     print_json,
     silence_stdout,
@@ -72,6 +73,11 @@ def _dispatch(argv: Sequence[str] | None) -> int:
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         raise
+    except MemoryError as exc:  # a real shortage (or a ulimit): one line, and what lowers the need
+        if args.debug:
+            raise
+        print(f"granchute {args.command}: error: {memory_error_line(exc)}", file=sys.stderr)
+        return EXIT_ERROR
     except Exception as exc:
         status = exit_status(exc)
         if args.debug and not isinstance(exc, UsageError):

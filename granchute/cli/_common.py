@@ -74,6 +74,19 @@ def finite_list(text: str) -> list[float]:
     return vals
 
 
+def finite(text: str) -> float:
+    """Parse a finite number (argparse type: NaN or inf is a usage error)."""
+    import math
+
+    try:
+        v = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from exc
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a finite number")
+    return v
+
+
 def positive(text: str) -> float:
     """Parse a finite number > 0 (argparse type)."""
     import math
@@ -160,6 +173,13 @@ def internal_error_line(exc: BaseException) -> str:
     """The one line for an exception granchute did not plan for: a bug, said as one."""
     return (f"internal error ({type(exc).__name__}: {one_line(exc)[:300]}); this is a bug in granchute: rerun "
             f"with --debug for the traceback and report it")
+
+
+def memory_error_line(exc: BaseException) -> str:
+    """The one line for a MemoryError: what could not be allocated, and the ways to need less or have more."""
+    what = one_line(exc)[:200] or "an allocation failed"
+    return (f"out of memory ({what}); free memory or raise the process's limit (ulimit -v), or ask for less: "
+            f"shorter or fewer recordings, a smaller scene (duration_s, fs_hz, probes)")
 
 
 def one_line(exc: BaseException) -> str:

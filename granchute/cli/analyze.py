@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
                          f"{len(args.recordings)} given")
     flags, profile = input_mapping(args)
     flags, calibration = calibration_from_inputs(flags, profile)
+    _check_headers(args.recordings, flags, profile)
     analysed = [_analyze_one(path, flags, profile, args) for path in args.recordings]
     probes_of = _probes_with_thickness(calibration, flags, profile)
     tables, rows, joint_warns, joint_probes, extra = _joint(args, analysed)
@@ -137,6 +138,18 @@ def _joint(args: argparse.Namespace, analysed: list[tuple[Recording, DispersionT
         rows = [r for t in tables for r in t.to_dict()] + scan.to_dict()
         return tables, rows, list(scan.warnings), scan.probes(), ()
     return tables, None, [], [], ()
+
+
+def _check_headers(paths: list[str], flags: Any, profile: Any) -> None:
+    """With several recordings, every header is read before the first is analysed: a damaged or empty
+    file stops the command in seconds, before anything is written (docs/cli.md, "granchute analyze")."""
+    if len(paths) < 2:
+        return
+    from granchute.recording import mapped_header
+
+    for path in paths:
+        if not str(path).lower().endswith(".csv"):  # a CSV is parsed whole when analysed: checked then
+            mapped_header(path, flags, profile)
 
 
 def _analyze_one(path: str, flags: Any, profile: Any,

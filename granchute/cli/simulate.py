@@ -5,11 +5,22 @@ from __future__ import annotations
 import argparse
 import sys
 
-from granchute.cli._common import Command, print_json
+from granchute.cli._common import Command, finite, print_json, refuse_overwriting_inputs
 
 __all__ = ["COMMAND"]
 
 _OVERRIDES = ("theta_deg", "froude", "frequency_hz", "seed", "solver")
+
+
+def _seed(text: str) -> int:
+    """argparse type: a seed, an integer >= 0 (numpy's seeds are non-negative)."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"--seed {text!r}: give an integer >= 0")
+    return v
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -18,10 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(see docs/cli.md)")
     p.add_argument("-o", "--output", required=True, metavar="RECORDING.npz", help="recording to write (atomically)")
     p.add_argument("--solver", choices=("auto", "linear", "nonlinear"), help="override [flow] solver")
-    p.add_argument("--theta-deg", type=float, help="override [flow] theta_deg")
-    p.add_argument("--froude", type=float, help="override [flow] froude")
-    p.add_argument("--frequency-hz", type=float, help="override [forcing] frequency_hz")
-    p.add_argument("--seed", type=int, help="override [record] seed")
+    p.add_argument("--theta-deg", type=finite, help="override [flow] theta_deg")
+    p.add_argument("--froude", type=finite, help="override [flow] froude")
+    p.add_argument("--frequency-hz", type=finite, help="override [forcing] frequency_hz")
+    p.add_argument("--seed", type=_seed, help="override [record] seed (an integer >= 0)")
     p.add_argument("--json", action="store_true", help="print the plan summary as JSON on stdout")
 
 
@@ -30,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from granchute import scene
     from granchute.recording import write_recording
 
+    refuse_overwriting_inputs(args.output, [args.scene], "-o")
     sc = scene.load_scene(args.scene)
     overrides = {k: getattr(args, k) for k in _OVERRIDES if getattr(args, k) is not None}
     if overrides:

@@ -177,7 +177,8 @@ class Recording:
                 f"give one position per probe (e.g. --probe-x-m 0.06,0.16,0.66)"
             )
         if not np.all(np.isfinite(x)):
-            raise RecordingError(f"{src}: probe_x_m={x.tolist()} holds non-finite positions")
+            raise RecordingError(f"{src}: probe_x_m={x.tolist()} holds non-finite positions; give finite positions "
+                                 f"[m] downstream of the nozzle (e.g. --probe-x-m 0.06,0.16)")
         fs = _check_scalar("fs_hz", self.fs_hz, src)
         if fs is None or fs <= 0:
             raise RecordingError(f"{src}: fs_hz={self.fs_hz!r} must be a positive sampling rate; give --fs-hz")
@@ -475,6 +476,10 @@ def recording_from_arrays(data: Mapping[str, Any], src: str, overrides: Mapping[
     if "intensity" not in data:
         raise RecordingError(f"{src}: no 'intensity' array (expected shape (n_probes, n_samples))")
     kwargs: dict[str, Any] = {"intensity": data.pop("intensity"), "source": src}
+    shape = np.shape(kwargs["intensity"])
+    if len(shape) in (1, 2) and 0 in shape:
+        raise RecordingError(f"{src}: intensity has shape {shape}: the file holds no samples; re-export the "
+                             f"recording (a few seconds of every probe), or leave this file out")
     for key in ("fs_hz", "probe_x_m", *METADATA_KEYS):
         if key in data:
             v = data.pop(key)
@@ -521,6 +526,23 @@ _recording_from_arrays = recording_from_arrays  # the foundation's name
 
 def flat_metadata(rec: Recording) -> dict[str, Any]:
     """``fs_hz``, ``probe_x_m`` and every metadata value that is set, for the writers."""
+    from granchute.recording._bounds import METADATA_MAX_BYTES, check_metadata_size
+
     out: dict[str, Any] = {"fs_hz": rec.fs_hz, "probe_x_m": rec.probe_x_m}
     out.update(rec.metadata())
+    where = rec.source or "recording"
+    for key, v in out.items():  # refuse to write what the readers would refuse to read
+        if isinstance(v, str):
+            if len(v) > METADATA_MAX_BYTES // 4:
+                check_metadata_size(len(v.encode("utf-8")), key, f"{where} (writing)")
+            continue
+        try:
+            arr = np.asarray(v)
+        except (TypeError, ValueError):
+            arr = np.empty((), dtype=object)
+        if arr.dtype.kind in "OV":
+            raise RecordingError(f"{where}: metadata {key!r} is a {type(v).__name__}, which no granchute reader "
+                                 f"reads back (files never hold pickles); store a number, a numeric array or a "
+                                 f"string (e.g. json.dumps of it) in extra, or drop it")
+        check_metadata_size(arr.nbytes, key, f"{where} (writing)", shape=arr.shape)
     return out

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from granchute._fileio import atomic_path
 from granchute.errors import RecordingError, require
+from granchute.recording._bounds import check_inflation, check_metadata_size, declared_bytes
 from granchute.recording._core import Recording, RecordingHeader, existing_file, flat_metadata, recording_from_arrays
 
 __all__ = ["iter_h5_chunks", "read_h5", "read_h5_header", "write_h5"]
@@ -77,6 +78,31 @@ def _open(path: Path, src: str) -> Any:
         raise RecordingError(f"{src}: not a readable HDF5 file (truncated or corrupt?): {exc}") from exc
 
 
+def attr_bytes(attrs: Any, key: str) -> tuple[int, tuple[int, ...]]:
+    """Declared bytes and shape of attribute ``key``, from its header (the value is not read)."""
+    aid = attrs.get_id(key)
+    shape = tuple(int(d) for d in (aid.shape or ()))
+    return declared_bytes(shape, max(aid.dtype.itemsize, 1)), shape
+
+
+def checked_attr(attrs: Any, key: str, src: str) -> Any:
+    """Attribute ``key``, read once its declared size passes :data:`~granchute.recording._bounds.METADATA_MAX_BYTES`."""
+    nbytes, shape = attr_bytes(attrs, key)
+    check_metadata_size(nbytes, key, src, shape=shape)
+    return attrs[key]
+
+
+def check_h5_samples(ds: Any, name: str, src: str) -> None:
+    """Refuse a dataset whose declared samples inflate far beyond the bytes stored for it (fill values of a
+    never-written dataset, or a compression bomb), before any is read."""
+    nbytes = declared_bytes(ds.shape, ds.dtype.itemsize)
+    try:
+        stored = int(ds.id.get_storage_size())
+    except (OSError, RuntimeError, ValueError):
+        stored = 0
+    check_inflation(nbytes, stored, f"dataset {name!r}", src)
+
+
 def _dataset(f: Any, src: str) -> Any:
     if "intensity" not in f or not hasattr(f["intensity"], "shape"):
         raise RecordingError(f"{src}: no dataset 'intensity' (expected shape (n_probes, n_samples)); "
@@ -87,6 +113,7 @@ def _dataset(f: Any, src: str) -> Any:
                              f"(re-save it as numbers)")
     if ds.ndim not in (1, 2):
         raise RecordingError(f"{src}: dataset 'intensity' has shape {ds.shape}; expected (n_probes, n_samples)")
+    check_h5_samples(ds, "intensity", src)
     return ds
 
 
@@ -95,8 +122,8 @@ def _meta(f: Any, ds: Any, src: str) -> dict[str, Any]:
     for attrs in (f.attrs, ds.attrs):
         for key in attrs:
             try:
-                data[key] = _attr(attrs[key])
-            except (OSError, TypeError) as exc:
+                data[key] = _attr(checked_attr(attrs, key, src))
+            except (OSError, TypeError, KeyError) as exc:
                 raise RecordingError(f"{src}: attribute {key!r} is unreadable ({exc})") from exc
     return data
 

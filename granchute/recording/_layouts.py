@@ -148,6 +148,10 @@ def tdms_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any])
     dtype = kinds.pop()
     if dtype.kind not in "iuf":
         raise RecordingError(f"{src}: channel {channels[0].name!r} holds {dtype} data; expected numbers")
+    from granchute.recording._bounds import check_stored, declared_bytes
+
+    check_stored(declared_bytes((len(channels), n), dtype.itemsize), path.stat().st_size,
+                 f"channels {[c.name for c in channels]}", src)  # TDMS is never compressed
     pairs = [(g.name, c.name) for g, c in picked]
 
     def read() -> NDArray[Any]:
@@ -189,14 +193,16 @@ def _h5_items(f: Any) -> list[tuple[str, Any]]:
     return [(n, o) for n, o in out if not n.startswith(("/#refs#", "/#subsystem#"))]
 
 
-def _h5_attrs(obj: Any) -> dict[str, Any]:
+def _h5_attrs(obj: Any, src: str) -> dict[str, Any]:
+    from granchute.recording._hdf5 import checked_attr
+
     out: dict[str, Any] = {}
     for key in obj.attrs:
         if key.startswith("MATLAB_"):
             continue
         try:
-            v = _meta_value(obj.attrs[key])
-        except (OSError, TypeError):
+            v = _meta_value(checked_attr(obj.attrs, key, src))
+        except (OSError, TypeError, KeyError):
             continue
         if v is not None:
             out[key] = v
@@ -205,6 +211,8 @@ def _h5_attrs(obj: Any) -> dict[str, Any]:
 
 def h5_layout(path: Path, src: str, sel: Selection, *, matlab: bool = False) -> Layout:
     """Probe datasets of an HDF5 (or MAT v7.3) file: ``--channels /a,/b`` (1-D each) or ``--variable /data`` (2-D)."""
+    from granchute.recording._hdf5 import check_h5_samples
+
     h5py: Any = require("h5py", extra="io", feature="reading HDF5 recordings")
     try:
         f = h5py.File(path, "r")
@@ -246,7 +254,7 @@ def h5_layout(path: Path, src: str, sel: Selection, *, matlab: bool = False) -> 
             raise RecordingError(f"{src}: no {what[:-1]} {name!r}; the file holds {listing}; name one with "
                                  f"{'--variable' if sel.variable else '--channels'}")
 
-        meta = _h5_attrs(f)
+        meta = _h5_attrs(f, src)
         for n, o in items:  # small datasets are metadata (MATLAB scalars such as Fs)
             if o.size <= _SMALL and o.dtype.kind in "iufSU":
                 v = _meta_value(o[()])
@@ -256,8 +264,9 @@ def h5_layout(path: Path, src: str, sel: Selection, *, matlab: bool = False) -> 
             key = find(sel.variable)
             ds = f[key]
             _numeric_2d(ds.shape, ds.dtype, key, src, "--variable")
+            check_h5_samples(ds, key, src)
             for obj in (ds.parent, ds):
-                meta.update(_h5_attrs(obj))
+                meta.update(_h5_attrs(obj, src))
             dims = tuple(ds.shape[::-1]) if matlab else tuple(ds.shape)
             probes_on_axis1 = _orient(ds.shape, key.lstrip("/") if matlab else key, src, matlab_dims=dims)
             n_samples, n_probes = (ds.shape if probes_on_axis1 else ds.shape[::-1])
@@ -265,6 +274,8 @@ def h5_layout(path: Path, src: str, sel: Selection, *, matlab: bool = False) -> 
         else:
             keys = [find(c) for c in sel.channels or ()]
             dsets = [f[k] for k in keys]
+            for k, d in zip(keys, dsets, strict=True):
+                check_h5_samples(d, k, src)
             for k, d in zip(keys, dsets, strict=True):
                 if d.ndim != 1 and not (d.ndim == 2 and 1 in d.shape):
                     raise RecordingError(f"{src}: {what[:-1]} {k!r} has shape {_shape(d.shape)}; --channels "
@@ -277,7 +288,7 @@ def h5_layout(path: Path, src: str, sel: Selection, *, matlab: bool = False) -> 
             if len(dtypes) > 1:
                 raise RecordingError(f"{src}: the channels have different dtypes {sorted(map(str, dtypes))}")
             for obj in (dsets[0].parent, *dsets):
-                meta.update(_h5_attrs(obj))
+                meta.update(_h5_attrs(obj, src))
             n_probes, n_samples, dtype = len(keys), lengths[0], dsets[0].dtype
             probes_on_axis1 = False
             if dtype.kind not in "iuf":
@@ -315,16 +326,19 @@ def mat_layout(path: Path, src: str, sel: Selection) -> Layout:
 
     if _is_v73(path):
         return h5_layout(path, src, sel, matlab=True)
-    from scipy.io import loadmat, whosmat
+    from scipy.io import loadmat
     from scipy.io.matlab import MatReadError
 
+    from granchute.recording._mat import _V5_BROKEN, v5_variables
+
+    listing = _listing([(n, s) for n, s, _cls in v5_variables(path, src)])
     try:
-        listing = _listing([(n, tuple(s)) for n, s, _cls in whosmat(path)])
         raw = loadmat(path, squeeze_me=False, chars_as_strings=True)
     except NotImplementedError as exc:
         raise RecordingError(f"{src}: a MAT v7.3 file without its header; install h5py and re-save it") from exc
-    except (ValueError, TypeError, OSError, EOFError, KeyError, MatReadError) as exc:
-        raise RecordingError(f"{src}: not a readable MAT file (truncated or corrupt?): {exc}") from exc
+    except (*_V5_BROKEN, MatReadError) as exc:
+        raise RecordingError(f"{src}: not a readable MAT file (truncated or corrupt?): {exc}; re-export or re-copy "
+                             f"it") from exc
     variables = {k: v for k, v in raw.items() if not k.startswith("__")}
     if sel.variable is None and sel.channels is None and "intensity" in variables:
         sel = replace(sel, variable="intensity")  # a samples × probes intensity, MATLAB's orientation

@@ -253,13 +253,9 @@ def _mat_native(path: Path, src: str) -> bool:
         except OSError as exc:
             raise RecordingError(f"{src}: not a readable MAT v7.3 file: {exc}") from exc
     else:
-        from scipy.io import whosmat
-        from scipy.io.matlab import MatReadError
+        from granchute.recording._mat import v5_variables
 
-        try:
-            dims = next((tuple(s) for n, s, _c in whosmat(path) if n == "intensity"), None)
-        except (ValueError, TypeError, OSError, EOFError, KeyError, NotImplementedError, MatReadError) as exc:
-            raise RecordingError(f"{src}: not a readable MAT file (truncated or corrupt?): {exc}") from exc
+        dims = next((s for n, s, _c in v5_variables(path, src) if n == "intensity"), None)
     return dims is not None and (len(dims) != 2 or dims[0] <= dims[1] or 1 in dims)
 
 

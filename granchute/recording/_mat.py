@@ -14,7 +14,9 @@ part through scipy.io, so :func:`iter_mat_chunks` loads it whole: save long reco
 
 from __future__ import annotations
 
+import struct
 import time
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
@@ -24,6 +26,7 @@ from numpy.typing import NDArray
 
 from granchute._fileio import atomic_path
 from granchute.errors import OptionError, RecordingError, require
+from granchute.recording._bounds import check_inflation, check_metadata_size, declared_bytes
 from granchute.recording._core import Recording, RecordingHeader, existing_file, flat_metadata, recording_from_arrays
 
 __all__ = ["iter_mat_chunks", "read_mat", "read_mat_header", "write_mat"]
@@ -133,6 +136,7 @@ def _v73_meta(f: Any, src: str) -> dict[str, Any]:
         obj = f[key]
         if not hasattr(obj, "shape"):
             continue
+        check_metadata_size(declared_bytes(obj.shape, obj.dtype.itemsize), key, src, shape=obj.shape[::-1])
         try:
             data[key] = _read_mat73_var(obj)
         except (TypeError, ValueError) as exc:
@@ -150,19 +154,62 @@ def _v73_intensity(f: Any, src: str) -> Any:
                              f"(convert it in MATLAB: intensity = double(intensity))")
     if ds.ndim != 2:
         raise RecordingError(f"{src}: variable 'intensity' has {ds.ndim} dimensions; expected n_probes x n_samples")
+    from granchute.recording._hdf5 import check_h5_samples
+
+    check_h5_samples(ds, "intensity", src)
     return ds
+
+
+# what scipy.io raises on an empty, truncated or corrupt MAT v5 file (found by fuzzing)
+_V5_BROKEN = (ValueError, TypeError, OSError, EOFError, KeyError, IndexError, AttributeError, OverflowError,
+              UnicodeDecodeError, zlib.error, struct.error)
+_ITEMSIZE = {"double": 8, "single": 4, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2, "int32": 4, "uint32": 4,
+             "int64": 8, "uint64": 8, "char": 2, "logical": 1}
+
+
+def v5_variables(path: Path, src: str, *, samples: str | None = None) -> list[tuple[str, tuple[int, ...], str]]:
+    """``(name, dims, class)`` of every variable of a MAT v5 file, its declared sizes checked before loading.
+
+    scipy.io reads only the variables' headers here (a compressed variable is inflated as far as its
+    header). Together the variables may not inflate more than the bound of
+    :func:`granchute.recording._bounds.check_inflation` over the file's size; with ``samples`` (the
+    variable holding the probes' samples), every other variable is metadata and is held to
+    :data:`~granchute.recording._bounds.METADATA_MAX_BYTES`.
+    """
+    from scipy.io import whosmat
+    from scipy.io.matlab import MatReadError
+
+    try:
+        found = [(str(n), tuple(int(d) for d in dims), str(cls)) for n, dims, cls in whosmat(path)]
+    except NotImplementedError as exc:  # an HDF5 MAT file not caught by the header test
+        raise RecordingError(f"{src}: a MAT v7.3 file without its header; install h5py and re-save it") from exc
+    except (*_V5_BROKEN, MatReadError) as exc:
+        raise RecordingError(f"{src}: not a readable MAT file (empty, truncated or corrupt?): "
+                             f"{' '.join(str(exc).split()) or type(exc).__name__}; re-export or re-copy it") from exc
+    if not found:
+        raise RecordingError(f"{src}: not a readable MAT file: it holds no variables (empty or truncated?); "
+                             f"re-export or re-copy it")
+    sizes = {n: declared_bytes(dims, _ITEMSIZE.get(cls, 8)) for n, dims, cls in found}
+    check_inflation(sum(sizes.values()), path.stat().st_size, f"its {len(found)} variables", src)
+    if samples is not None:
+        for n, dims, _cls in found:
+            if n != samples:
+                check_metadata_size(sizes[n], n, src, shape=dims)
+    return found
 
 
 def _load_v5(path: Path, src: str) -> dict[str, Any]:
     from scipy.io import loadmat
     from scipy.io.matlab import MatReadError
 
+    v5_variables(path, src, samples="intensity")
     try:
         raw = loadmat(path, squeeze_me=True, mat_dtype=False, chars_as_strings=True)
     except NotImplementedError as exc:  # an HDF5 MAT file not caught by the header test
         raise RecordingError(f"{src}: a MAT v7.3 file without its header; install h5py and re-save it") from exc
-    except (ValueError, TypeError, OSError, EOFError, KeyError, MatReadError) as exc:
-        raise RecordingError(f"{src}: not a readable MAT file (truncated or corrupt?): {exc}") from exc
+    except (*_V5_BROKEN, MatReadError) as exc:
+        raise RecordingError(f"{src}: not a readable MAT file (truncated or corrupt?): "
+                             f"{' '.join(str(exc).split()) or type(exc).__name__}; re-export or re-copy it") from exc
     data: dict[str, Any] = {}
     for key, v in raw.items():
         if key.startswith("__"):

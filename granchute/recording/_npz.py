@@ -9,6 +9,7 @@ the zip decompressor (one stream per probe), still in bounded memory.
 
 from __future__ import annotations
 
+import io
 import struct
 import zipfile
 import zlib
@@ -21,6 +22,13 @@ from numpy.typing import NDArray
 
 from granchute._fileio import atomic_path
 from granchute.errors import RecordingError
+from granchute.recording._bounds import (
+    METADATA_MAX_BYTES,
+    check_inflation,
+    check_metadata_size,
+    check_stored,
+    declared_bytes,
+)
 from granchute.recording._core import Recording, RecordingHeader, existing_file, flat_metadata, recording_from_arrays
 
 __all__ = ["iter_npz_chunks", "read_npz", "read_npz_header", "write_npz"]
@@ -70,18 +78,61 @@ def _open_zip(path: Path) -> zipfile.ZipFile:
                              f"re-export or re-copy it") from exc
 
 
+def _read_header(fh: IO[bytes], key: str, src: str) -> tuple[tuple[int, ...], bool, np.dtype[Any]]:
+    """The ``.npy`` header of an open member: shape, Fortran order, dtype (never an object dtype)."""
+    try:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        else:
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+    except (*_BROKEN, ValueError) as exc:
+        raise RecordingError(f"{src}: array {key!r} has an unreadable header (truncated or corrupt?): {exc}; "
+                             f"re-export or re-copy the file") from exc
+    if dtype.hasobject:
+        raise RecordingError(f"{src}: array {key!r} is an object array, which granchute never unpickles; "
+                             f"re-save it as a numeric array")
+    return shape, fortran, dtype
+
+
+def _check_member(z: zipfile.ZipFile, name: str, nbytes: int, header_len: int, src: str) -> None:
+    """Refuse a member whose header claims more samples than the member declares, or that inflates like a bomb."""
+    info = z.getinfo(name)
+    key = name.removesuffix(".npy")
+    if nbytes > info.file_size - header_len:
+        raise RecordingError(f"{src}: array {key!r} claims {nbytes} bytes in its header but its zip member holds "
+                             f"{max(info.file_size - header_len, 0)} (truncated or crafted file?); re-export or "
+                             f"re-copy the file")
+    if info.compress_type == zipfile.ZIP_STORED:
+        check_stored(info.file_size, Path(str(z.filename)).stat().st_size, f"array {key!r}", src)
+    else:
+        check_inflation(info.file_size, info.compress_size, f"array {key!r}", src)
+
+
 def _load_member(z: zipfile.ZipFile, name: str, src: str) -> NDArray[Any]:
+    """One member read in bounded memory: its declared sizes are checked before anything is allocated.
+
+    A metadata member is read into a buffer of at most :data:`METADATA_MAX_BYTES` (zipfile never
+    inflates a member beyond its declared size); ``intensity`` is allocated once its header agrees
+    with its member's declared size and that size passes the inflation bound.
+    """
     key = name.removesuffix(".npy")
     try:
+        info = z.getinfo(name)
+        if name != _MEMBER:
+            check_metadata_size(info.file_size, key, src)
         with z.open(name) as fh:
-            return np.lib.format.read_array(fh, allow_pickle=False)  # type: ignore[no-any-return]
-    except ValueError as exc:
-        if "pickle" in str(exc) or "object" in str(exc):
-            raise RecordingError(
-                f"{src}: array {key!r} is an object array, which granchute never unpickles; "
-                f"re-save it as a numeric array") from exc
-        raise RecordingError(f"{src}: array {key!r} is unreadable (truncated or corrupt?): {exc}") from exc
-    except _BROKEN as exc:
+            if name != _MEMBER:
+                fh = io.BytesIO(fh.read(METADATA_MAX_BYTES + 1))  # noqa: PLW2901 - the bounded copy
+            shape, fortran, dtype = _read_header(fh, key, src)
+            nbytes = declared_bytes(shape, dtype.itemsize)
+            _check_member(z, name, nbytes, fh.tell(), src)
+            arr = np.empty(shape, dtype=dtype, order="F" if fortran else "C")
+            _read_into(fh, arr.reshape(-1, order="A") if arr.size else arr, src, key)
+            return arr
+    except RecordingError:
+        raise
+    except (*_BROKEN, ValueError) as exc:
         raise RecordingError(f"{src}: array {key!r} is unreadable (truncated or corrupt?): {exc}; "
                              f"re-export or re-copy the file") from exc
 
@@ -96,18 +147,12 @@ def _npy_header(z: zipfile.ZipFile, src: str) -> tuple[tuple[int, ...], bool, np
         raise RecordingError(f"{src}: no 'intensity' array (expected shape (n_probes, n_samples))")
     try:
         with z.open(_MEMBER) as fh:
-            version = np.lib.format.read_magic(fh)
-            if version == (1, 0):
-                shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
-            else:
-                shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+            shape, fortran, dtype = _read_header(fh, "intensity", src)
             header_len = fh.tell()
-    except (*_BROKEN, ValueError) as exc:
+    except _BROKEN as exc:
         raise RecordingError(f"{src}: array 'intensity' has an unreadable header (truncated or corrupt?): {exc}") \
             from exc
-    if dtype.hasobject:
-        raise RecordingError(f"{src}: array 'intensity' is an object array, which granchute never unpickles; "
-                             f"re-save it as a numeric array")
+    _check_member(z, _MEMBER, declared_bytes(shape, dtype.itemsize), header_len, src)
     if len(shape) == 1:
         shape = (1, shape[0])
     if len(shape) != 2:
@@ -244,15 +289,15 @@ def _skip(fh: IO[bytes], nbytes: int, src: str) -> None:
         left -= len(got)
 
 
-def _read_into(fh: IO[bytes], out: NDArray[Any], src: str) -> None:
-    assert out.flags.c_contiguous
-    view = memoryview(out.data).cast("B")
+def _read_into(fh: IO[bytes], out: NDArray[Any], src: str, key: str = "intensity") -> None:
+    assert out.flags.c_contiguous or out.flags.f_contiguous
+    view = memoryview(out.reshape(-1, order="A").data).cast("B") if out.size else memoryview(b"")
     got = 0
     while got < len(view):
         try:
             r = fh.readinto(view[got:])  # type: ignore[attr-defined]
         except _BROKEN as exc:
-            raise RecordingError(f"{src}: array 'intensity' is unreadable (truncated or corrupt?): {exc}") from exc
+            raise RecordingError(f"{src}: array {key!r} is unreadable (truncated or corrupt?): {exc}") from exc
         if not r:
-            raise RecordingError(f"{src}: array 'intensity' is truncated; re-export or re-copy the file")
+            raise RecordingError(f"{src}: array {key!r} is truncated; re-export or re-copy the file")
         got += r

@@ -62,6 +62,13 @@ def _integer(label: str, value: Any) -> int:
     return value
 
 
+def _seed(label: str, value: Any) -> int:
+    v = _integer(label, value)
+    if v < 0:
+        raise SceneError(f"{label}={v!r} must be an integer >= 0 (numpy seeds are non-negative), e.g. {-v}")
+    return v
+
+
 def _boolean(label: str, value: Any) -> bool:
     if not isinstance(value, bool):
         raise SceneError(f"{label} = {value!r} must be true or false (a TOML boolean, not a string)")
@@ -195,7 +202,7 @@ SCENE_KEYS: tuple[SceneKey, ...] = (
        "probe positions downstream of the nozzle", "probe_x_m"),
     _K("record", "duration_s", "number", REQUIRED, "s", _number(positive=True), "record length", "duration_s"),
     _K("record", "fs_hz", "number", REQUIRED, "Hz", _number(positive=True), "acquisition rate", "fs_hz"),
-    _K("record", "seed", "integer", None, "", _integer, "seed of the noise and the detector", "seed"),
+    _K("record", "seed", "integer", None, "", _seed, "seed of the noise and the detector", "seed"),
     _K("record", "flow_fs_hz", "number", None, "Hz", _number(positive=True),
        "rate of the flow series handed to the detector (chosen when absent)", "flow_fs_hz"),
 )
