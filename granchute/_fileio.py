@@ -102,8 +102,8 @@ def load_toml(path: str | Path, *, what: str) -> dict[str, Any]:
         raise SceneError(f"{what} file {path} does not exist") from exc
     except IsADirectoryError as exc:
         raise SceneError(f"{what} file {path} is a folder; give the {what} TOML file") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"{path} is not valid TOML: {exc}") from exc
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SceneError(f"{path} is not valid TOML: {exc}; fix or re-save it as UTF-8 text") from exc
 
 
 def dump_toml(doc: Mapping[str, Any]) -> str:

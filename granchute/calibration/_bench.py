@@ -277,6 +277,9 @@ def calibrate_from_table(path: str | Path, *,
         text = Path(path).read_text(encoding="utf-8-sig")
     except (FileNotFoundError, IsADirectoryError) as exc:
         raise CalibrationError(f"calibration table {path} does not exist or is a folder") from exc
+    except UnicodeDecodeError as exc:
+        raise CalibrationError(f"calibration table {path} is not UTF-8 text ({exc}); save it as a CSV text "
+                               f"file") from exc
     lines = text.splitlines()
     unit = next((ln.split("=", 1)[1].strip() for ln in lines
                  if ln.startswith("#") and ln[1:].split("=")[0].strip() == "unit" and "=" in ln), None)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 from granchute.cli._common import Command, add_input_arguments, calibration_from_inputs, input_mapping
 
@@ -27,8 +28,15 @@ def run(args: argparse.Namespace) -> int:
     flags, profile = input_mapping(args)
     flags, _ = calibration_from_inputs(flags, profile)  # L_a from the calibration, as analyze takes it
     opts = {} if args.speed_guess_m_s is None else {"speed_guess_m_s": args.speed_guess_m_s}
-    for path in write_report(args.sources, args.outdir, pdf=args.pdf,
-                             reader=lambda p: read_mapped(p, flags, profile), **opts):
+    fresh = not os.path.lexists(args.outdir)
+    try:
+        written = write_report(args.sources, args.outdir, pdf=args.pdf,
+                               reader=lambda p: read_mapped(p, flags, profile), **opts)
+    except BaseException:
+        if fresh and os.path.isdir(args.outdir) and not os.listdir(args.outdir):
+            os.rmdir(args.outdir)  # a failed report leaves no empty FIGDIR of its own behind
+        raise
+    for path in written:
         print(path)
     return 0
 

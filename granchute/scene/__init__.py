@@ -358,6 +358,9 @@ def plan(scene: Scene) -> Plan:
     max(0, max sigma) over the harmonics that carry at least 1e-5 of the fundamental and over the
     noise band, x_max the farthest probe.
     """
+    if scene.frequency_hz is not None and not scene.frequency_hz < scene.fs_hz / 2:
+        raise SceneError(f"[forcing] frequency_hz={scene.frequency_hz:g} is not below the Nyquist frequency "
+                         f"fs_hz/2 = {scene.fs_hz / 2:g} Hz of [record]; lower it or raise fs_hz")
     state = _flow_state(scene)
     x_max = max(scene.probe_x_m)
     seed = scene.seed
