@@ -213,6 +213,8 @@ def _sweep_lists(sweep: Mapping[str, Any], where: str) -> dict[str, list[Any]]:
 
     ``frequency_hz`` may be a list of lists (one per swept flow); each inner list is checked the same way.
     """
+    if not isinstance(sweep, Mapping):
+        raise SceneError(f"{where}: sweep = {sweep!r} must be a [sweep] table of lists, e.g. froude = [0.8, 1.0]")
     unknown = sorted(set(sweep) - set(SWEEP_KEYS))
     if unknown:
         raise SceneError(f"{where}: unknown [sweep] keys {unknown}; known are {list(SWEEP_KEYS)}")
