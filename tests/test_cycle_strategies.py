@@ -34,16 +34,18 @@ def _with_resolved(ctx: CycleContext, probe: int, k: int, cycles: float) -> Cycl
 
 
 class _CrossPhase:
-    """Stands in for granchute.signal.CrossPhase: a fixed phase delay, propagating or not."""
+    """Stands in for granchute.signal.CrossPhase: a phase delay linear in f (a constant delay), every
+    bin coherent; ``propagating=False`` is common-mode content, with no delay."""
 
-    def __init__(self, phase_rad: float, *, propagating: bool = True, gap: float = 0.0):
-        self.phase_rad, self.propagating, self.gap = phase_rad, propagating, gap
+    def __init__(self, phase_rad: float, *, propagating: bool = True):
+        self.frequency_hz = np.linspace(0.0, 2.0, 201)
+        self.delay_s = phase_rad / TWO_PI if propagating else 0.0
+        self.phase_rad = TWO_PI * self.delay_s * self.frequency_hz
+        self.reliable = np.ones(self.frequency_hz.size, dtype=bool)
+        self.consistency = np.ones(self.frequency_hz.size)
 
     def phase_at(self, f_hz: float) -> float:
-        return self.phase_rad
-
-    def gap_fraction(self, f_hz: float) -> float:
-        return self.gap
+        return float(np.interp(f_hz, self.frequency_hz, self.phase_rad))
 
 
 # For every strategy: (context it resolves, expected (method, unwrapped cycles, margin)), context it declines.
@@ -57,7 +59,7 @@ CASES = {
     ),
     strategies.broadband_cross_phase: (
         _ctx(wrapped_cycles=0.2, cross_phase=lambda: _CrossPhase(TWO_PI * 1.3)),
-        ("broadband", 1.2, 0.4),
+        ("broadband", 1.2, 0.4 - 3 * math.hypot(1e-3, 1e-3) / TWO_PI),  # the margin carries 3σ of the phases
         _ctx(wrapped_cycles=0.2, cross_phase=lambda: _CrossPhase(TWO_PI * 1.3, propagating=False)),
     ),
     strategies.harmonic_chain: (
@@ -72,7 +74,7 @@ CASES = {
     ),
     strategies.close_pair: (
         _ctx(probe=1, wrapped_cycles=-0.4, close_pair_premise=True),  # 0 < Δφ < 2π: 0.6 cycles
-        ("close-pair", 0.6, 0.4),
+        ("close-pair-premise", 0.6, 0.4),
         _ctx(probe=1, wrapped_cycles=-0.4, close_pair_premise=False),
     ),
 }
@@ -120,7 +122,7 @@ def test_first_candidate_keeps_the_first_that_does_not_decline():
     got = first_candidate(ctx)
     assert got is not None and got.method == "speed-guess"
     assert got.unwrapped_rad == pytest.approx(TWO_PI * 1.25)
-    assert first_candidate(ctx, (strategies.close_pair, strategies.speed_guess)).method == "close-pair"
+    assert first_candidate(ctx, (strategies.close_pair, strategies.speed_guess)).method == "close-pair-premise"
     assert first_candidate(_ctx(wrapped_cycles=0.25)) is None
 
 

@@ -41,7 +41,7 @@ def test_recovers_planted_sigma_and_phase_velocity(x):
     assert max(e.cycles for e in far) >= 40  # 40 whole cycles between the far probes at harmonic 4
     for e in tab.entries:
         h = truth[e.harmonic]
-        assert e.cycle_resolution is not None and e.cycle_margin >= 0.25
+        assert e.cycle_resolution is not None and e.cycle_margin > 0  # the margin carries the estimate's uncertainty
         assert abs(e.sigma_per_m - h["sigma_per_m"]) <= 3 * e.sigma_err_per_m, e
         assert abs(e.phase_velocity_m_s / h["phase_velocity_m_s"] - 1) <= 2e-3, e
         assert np.isfinite(e.phase_velocity_err_m_s) and e.phase_velocity_err_m_s > 0
@@ -84,8 +84,11 @@ def test_group_delay_method_picks_the_wrong_cycle_granchute_does_not():
         true_dphi = 2 * np.pi * f * 0.6 / float(vel(f))
         dw = tab.harmonics.phase_rad[1, e.harmonic - 1] - tab.harmonics.phase_rad[0, e.harmonic - 1]
         true_cycles.append(round((true_dphi - dw) / (2 * np.pi)))
-        assert e.cycle_resolution == "broadband"
-        assert abs(e.phase_velocity_m_s / float(vel(f)) - 1) < 2e-3
+        # the broadband phase delay is 0.2 cycles off here with a 3σ uncertainty of 0.4 cycles: an
+        # entry is either left unresolved or resolved right, never given the group delay's count
+        assert e.cycle_resolution in ("broadband", None)
+        if e.cycle_resolution is not None:
+            assert abs(e.phase_velocity_m_s / float(vel(f)) - 1) < 2e-3
     assert any(g != t for g, t in zip(gd, true_cycles, strict=True)), (gd, true_cycles, lag)
 
 
@@ -97,7 +100,7 @@ def test_unresolved_cycle_count_is_null_with_a_warning_and_a_guess_resolves_it()
         assert e.sigma_per_m is not None  # σ never needs the cycle count
     assert any("unresolved" in w for w in tab.warnings)
     v1 = float(v_phi(5.0))
-    tab = dispersion.analyze_recording(rec, harmonics=2, speed_guess_m_s=1.005 * v1)
+    tab = dispersion.analyze_recording(rec, harmonics=2, speed_guess_m_s=1.005 * v1, speed_guess_rel_err=0.01)
     e = tab.entries[0]
     assert e.cycle_resolution == "speed-guess" and e.phase_velocity_m_s == pytest.approx(v1, rel=2e-3)
 

@@ -47,7 +47,7 @@ def run_experiment(scene: dict[str, Any], speed_guess_m_s: float | None,
     from granchute import scene as scene_mod
 
     rec = scene_mod.run_scene(scene_mod.load_scene(scene))
-    table = dispersion.analyze_recording(rec, speed_guess_m_s=speed_guess_m_s)
+    table = dispersion.analyze_recording(rec, harmonics=10, speed_guess_m_s=speed_guess_m_s, emit_warnings=False)
     truth = rec.truth() or {}
     rows = table.to_dict()
     for row in rows:

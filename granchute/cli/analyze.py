@@ -44,6 +44,19 @@ def _positive_int(text: str, flag: str = "--harmonics") -> int:
     return v
 
 
+def _speed_guess(text: str) -> tuple[float, float | None]:
+    """argparse type: ``V`` or ``V±DV`` (``V+-DV``) [m/s], V > 0 and DV ≥ 0: (V, DV/V or None)."""
+    parts = text.replace("+-", "±").split("±")
+    try:
+        v = float(parts[0])
+        dv = float(parts[1]) if len(parts) == 2 else None
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--speed-guess-m-s {text!r}: give a speed such as 0.45 or 0.45±0.05") from exc
+    if len(parts) > 2 or not (math.isfinite(v) and v > 0) or (dv is not None and not (math.isfinite(dv) and dv >= 0)):
+        raise argparse.ArgumentTypeError(f"--speed-guess-m-s {text!r}: give a positive speed such as 0.45 or 0.45±0.05")
+    return v, None if dv is None else dv / v
+
+
 def _block(text: str) -> int | str:
     return "auto" if text == "auto" else _positive_int(text, "--block")
 
@@ -51,8 +64,11 @@ def _block(text: str) -> int | str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of ``granchute analyze`` (docs/cli.md)."""
     p.add_argument("recordings", nargs="+", metavar="RECORDING", help="recording files (.npz, .csv, .tdms, .mat, .h5)")
-    p.add_argument("--harmonics", type=_positive_int, default=10, metavar="K", help="harmonics to extract (default 10)")
-    p.add_argument("--speed-guess-m-s", type=float, help="phase-velocity guess for the cycle count [m/s]")
+    p.add_argument("--harmonics", type=_positive_int, default=None, metavar="K",
+                   help="harmonics to extract (default: those above the noise, at most 10)")
+    p.add_argument("--speed-guess-m-s", type=_speed_guess, metavar="V[±DV]",
+                   help="phase-velocity guess for the cycle count [m/s], with its uncertainty (0.45±0.05, "
+                        "0.45+-0.05; default ±20 %%)")
     p.add_argument("--method", choices=("lsq", "fft"), default="lsq", help="harmonic extraction (default lsq)")
     p.add_argument("--block", type=_block, default="auto", help="counts averaged before the log (default auto)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
@@ -129,7 +145,7 @@ def _joint(args: argparse.Namespace, analysed: list[tuple[Recording, DispersionT
     tables = [t for _, t in analysed]
     if args.same_flow:
         res = dispersion.analyze_same_flow(tables, recordings=[m for m, _ in analysed],
-                                           speed_guess_m_s=args.speed_guess_m_s)
+                                           speed_guess_m_s=args.speed_guess_m_s and args.speed_guess_m_s[0])
         return list(res.tables), res.to_dict(), list(res.warnings), [], dispersion.EntryLinearity._fields
     if args.scan:
         dispersion.check_same_flow([m for m, _ in analysed], positions=False)
@@ -152,10 +168,10 @@ def _analyze_one(path: str, flags: Any, profile: Any,
     chunk_samples = 1 << 20
     header, chunks = open_mapped(path, flags, profile, chunk_samples=chunk_samples)
     meta = header.meta.with_overrides(source=str(path))
-    guess = None if args.same_flow else args.speed_guess_m_s
+    guess, rel = (None, None) if args.same_flow or args.speed_guess_m_s is None else args.speed_guess_m_s
     return meta, analyze_recording(meta, chunks=(blk for _, blk in chunks), chunk_samples=chunk_samples,
                                    harmonics=args.harmonics, method=args.method, speed_guess_m_s=guess,
-                                   block=args.block)
+                                   speed_guess_rel_err=rel, block=args.block, emit_warnings=False)
 
 
 def _recording_info(t: DispersionTable) -> dict[str, Any]:

@@ -5,16 +5,19 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Iterable
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
 from numpy.typing import NDArray
 
 from granchute.dispersion._fit import dispersion_from_probes
 from granchute.dispersion._table import DispersionTable
-from granchute.errors import DataQualityWarning, OptionError, RecordingError
+from granchute.errors import DataQualityWarning, GranchuteWarning, OptionError, RecordingError
 from granchute.signal import (
     DEFAULT_METHOD,
     DeltaH,
+    Harmonics,
     estimate_forcing_hz,
     extract_harmonics,
     recording_to_dh,
@@ -24,6 +27,9 @@ if TYPE_CHECKING:  # pragma: no cover
     from granchute.recording import Recording
 
 __all__ = ["analyze_file", "analyze_recording"]
+
+HARMONICS_CAP = 10
+"""Most harmonics analysed when their number is taken from the data (``harmonics=None``)."""
 
 EXTRACTION_METHODS = ("lsq", "fft")
 """Harmonic extractions of :func:`granchute.signal.extract_harmonics` (docs/signal.md)."""
@@ -69,12 +75,31 @@ def _harmonics_below_nyquist(rec: Recording, dh: DeltaH, f0: float, harmonics: i
     return K
 
 
+def _above_noise(H: Harmonics, src: str, warns: list[str]) -> Harmonics:
+    """The harmonics up to the last one that stands 3σ above the noise at some probe (at least one)."""
+    strong = np.flatnonzero(np.any(H.amplitude >= 3 * H.amplitude_err, axis=0))
+    K = int(strong[-1]) + 1 if strong.size else 1
+    if K == H.harmonic.size:
+        return H
+    warns.append(f"{src}: {K} harmonic{'s' if K > 1 else ''} above the noise (of {H.harmonic.size} "
+                 f"looked at); give --harmonics to analyse more")
+    cut = slice(0, K)
+    return replace(H, harmonic=H.harmonic[cut], frequency_hz=H.frequency_hz[cut],
+                   complex_amplitude=H.complex_amplitude[:, cut], amplitude=H.amplitude[:, cut],
+                   phase_rad=H.phase_rad[:, cut], amplitude_err=H.amplitude_err[:, cut],
+                   phase_err_rad=H.phase_err_rad[:, cut], cov=H.cov[:, cut], per_cycle=H.per_cycle[:, :, cut],
+                   noise_psd=H.noise_psd[:, cut], scatter_ratio=H.scatter_ratio[:, cut],
+                   error_source=H.error_source[:, cut])
+
+
 def analyze_recording(
     rec: Recording,
     *,
-    harmonics: int = 10,
+    harmonics: int | None = None,
     method: Literal["lsq", "fft"] = DEFAULT_METHOD,
     speed_guess_m_s: float | None = None,
+    speed_guess_rel_err: float | None = None,
+    emit_warnings: bool = True,
     block: int | Literal["auto"] = "auto",
     margin_min: float = 0.25,
     broadband: bool = True,
@@ -93,11 +118,17 @@ def analyze_recording(
     rec : Recording
         The recording (an array or a memmap intensity; read in chunks).
     harmonics : int, keyword-only
-        K [-].
+        K [-]; by default the harmonics up to the last one 3σ above the noise at some probe, at
+        most :data:`HARMONICS_CAP` (10).
     method : {"lsq", "fft"}, keyword-only
         Harmonic extraction.
     speed_guess_m_s : float, keyword-only
         Phase-velocity guess for the cycle count [m/s].
+    speed_guess_rel_err : float, keyword-only
+        Its relative uncertainty [-] (default 5 %, docs/cycles.md).
+    emit_warnings : bool, keyword-only
+        Also issue every warning of the table as a :class:`granchute.errors.GranchuteWarning`
+        (default), so that a notebook shows them.
     block : int or "auto", keyword-only
         Counts averaged before the log (see :func:`granchute.signal.counts_to_dh`).
     margin_min : float, keyword-only
@@ -134,12 +165,18 @@ def analyze_recording(
         warnings.simplefilter("always", DataQualityWarning)
         dh = recording_to_dh(rec, chunks=chunks, block=block, chunk_samples=chunk_samples)
     warns += [str(w.message) for w in caught]
-    f0, src = _forcing_hz(rec, dh, harmonics, warns)
-    K = _harmonics_below_nyquist(rec, dh, f0, harmonics, warns)
+    f0, src = _forcing_hz(rec, dh, HARMONICS_CAP if harmonics is None else harmonics, warns)
+    K = _harmonics_below_nyquist(rec, dh, f0, HARMONICS_CAP if harmonics is None else harmonics,
+                                 warns if harmonics is not None else [])
     H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
+    if harmonics is None:
+        H = _above_noise(H, rec.source or "recording", warns)
     table = dispersion_from_probes(H, rec.probe_x_m, dh=dh if broadband else None,
-                                   speed_guess_m_s=speed_guess_m_s, margin_min=margin_min,
-                                   recording=rec.source)
+                                   speed_guess_m_s=speed_guess_m_s, speed_guess_rel_err=speed_guess_rel_err,
+                                   margin_min=margin_min, recording=rec.source)
+    if emit_warnings:
+        for w in (*warns, *table.warnings):
+            warnings.warn(w, GranchuteWarning, stacklevel=2)
     return DispersionTable(entries=table.entries, x_m=table.x_m, harmonics=H, cycles=table.cycles,
                            warnings=tuple(warns) + table.warnings, recording=rec.source,
                            forcing_hz_source=src, forcing_hz=f0, block=dh.block,
@@ -163,7 +200,8 @@ def analyze_file(path: str, *, chunk_samples: int = 1 << 20, **options: Any) -> 
     """
     from granchute.recording import iter_chunks, read_header
 
-    analysis_keys = ("harmonics", "method", "speed_guess_m_s", "block", "margin_min", "broadband")
+    analysis_keys = ("harmonics", "method", "speed_guess_m_s", "speed_guess_rel_err", "block", "margin_min",
+                     "broadband", "emit_warnings")
     opts = {k: options.pop(k) for k in analysis_keys if k in options}
     overrides = {k: v for k, v in options.items() if v is not None}
     header = read_header(path, **overrides)

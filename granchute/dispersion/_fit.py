@@ -26,7 +26,7 @@ from granchute.dispersion._table import DispersionEntry, DispersionTable
 from granchute.errors import RecordingError
 from granchute.signal import DeltaH, Harmonics
 
-__all__ = ["dispersion_from_probes", "with_cycles"]
+__all__ = ["dispersion_from_probes", "group_warnings", "with_cycles"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,8 +53,50 @@ def _finite(v: float | None) -> float | None:
 
 def _methods(methods: Iterable[str | None]) -> str | None:
     """The resolution methods of the probes involved, joined with "+" in first-seen order."""
-    ms = [m for m in methods if m is not None]
+    ms = [part for m in methods if m is not None for part in m.split("+")]
     return "+".join(dict.fromkeys(ms)) or None
+
+
+_UNRESOLVED = ("the integer cycle count is unresolved (no estimate from the data, no speed guess precise "
+               "enough, no checked close pair); the phase velocity is null: give --speed-guess-m-s with its "
+               "uncertainty, add a probe closer to the reference, or record longer with natural noise")
+_FEW_RESOLVED = "fewer than 3 probes have a resolved cycle count; the fit's phase velocity is null"
+_WEAK = "amplitude below 3σ of the noise; σ and v_φ there are noise-dominated"
+
+
+def _guess_rel(cycles: CycleResolution, probes: Sequence[int], k: int) -> float:
+    """Largest relative speed-guess uncertainty the counts of these probes at harmonic k rest on."""
+    g = cycles.guess_rel_err
+    return 0.0 if g is None else float(max(g[q, k] for q in probes))
+
+
+def group_warnings(lines: Sequence[str]) -> list[str]:
+    """Merge ``"kind\\0where\\0harmonic"`` lines into one line per kind and place, listing the harmonics.
+
+    Other lines are kept as they are, in order; the merged lines take the place of the first of their kind.
+    """
+    out: list[str | tuple[str, str]] = []
+    groups: dict[tuple[str, str], list[str]] = {}
+    for w in lines:
+        parts = w.split("\0")
+        if len(parts) != 3:
+            out.append(w)
+            continue
+        key = (parts[0], parts[1])
+        if key not in groups:
+            groups[key] = []
+            out.append(key)
+        if parts[2] not in groups[key]:
+            groups[key].append(parts[2])
+    merged = []
+    for item in out:
+        if isinstance(item, tuple):
+            ks = groups[item]
+            label = "harmonic" if len(ks) == 1 else "harmonics"
+            merged.append(f"{label} {', '.join(ks)}, {item[1]}: {item[0]}")
+        else:
+            merged.append(item)
+    return merged
 
 
 def _pair_entry(d: _ProbeData, k: int, f: float, i: int, j: int, *, warns: list[str]) -> DispersionEntry:
@@ -72,15 +114,12 @@ def _pair_entry(d: _ProbeData, k: int, f: float, i: int, j: int, *, warns: list[
         if dphi != 0:
             v = 2 * np.pi * f * dx / dphi
             v_e = abs(v) * math.hypot(d.phase_err[i, k], d.phase_err[j, k]) * corr / abs(dphi)
+            v_e = math.hypot(v_e, abs(v) * _guess_rel(d.cycles, (i, j), k))
         if dphi <= 0:
             warns.append(f"harmonic {k + 1} ({f:g} Hz), probes {i}-{j}: the phase decreases "
                          f"downstream (Δφ = {dphi:.3g} rad): an upstream-travelling wave?")
     else:
-        warns.append(
-            f"harmonic {k + 1} ({f:g} Hz), probes {i}-{j}: the integer cycle count is unresolved "
-            f"(no safe close pair, no coherent broadband content, no speed guess); phase velocity "
-            f"is null: give --speed-guess-m-s"
-        )
+        warns.append(f"{_UNRESOLVED}\0probes {i}-{j}\0{k + 1}")
     return DispersionEntry(
         harmonic=k + 1, frequency_hz=f, probe_indices=(i, j), method="pair", extraction=d.extraction,
         sigma_per_m=_finite(sig), sigma_err_per_m=_finite(sig_e), phase_velocity_m_s=_finite(v) if v else None,
@@ -92,18 +131,25 @@ def _line_fit(x: NDArray[np.float64], y: NDArray[np.float64], e: NDArray[np.floa
               factor: NDArray[np.float64]) -> tuple[float, float, float]:
     """Straight-line fit y = a + s x: (slope, 1σ error, χ²).
 
+    The error is the larger of the propagated one and the scatter error, the weighted fit's error
+    times √(χ²/dof) of its residuals (with uneven spacings an error that the harmonics or the
+    correlation between probes misjudge shows as scatter about the line).
+
     Weighted least squares with errors ``e``; when some pair variance factor f_ij
     (:func:`pair_error_factor`) differs from 1, generalised least squares with
     C_ii = e_i², C_ij = (1 − f_ij)(e_i² + e_j²)/2 (docs/signal.md).
     """
     design = np.column_stack([np.ones_like(x), x])
-    if np.all(factor == 1.0):
-        fit = weighted_least_squares(design, y, sigma=e)
-        return float(fit.coefficients[1]), float(fit.errors[1]), fit.chi2
-    v = e**2
-    C = (1.0 - factor) * (v[:, None] + v[None, :]) / 2.0
-    np.fill_diagonal(C, v)
-    return _gls_normal_equations(design, y, C)
+    fit = weighted_least_squares(design, y, sigma=e)
+    slope, err, chi2 = float(fit.coefficients[1]), float(fit.errors[1]), fit.chi2
+    dof = x.size - 2
+    scatter = err * math.sqrt(chi2 / dof) if dof >= 1 else 0.0  # the slope's error from the residuals
+    if not np.all(factor == 1.0):
+        v = e**2
+        C = (1.0 - factor) * (v[:, None] + v[None, :]) / 2.0
+        np.fill_diagonal(C, v)
+        slope, err, chi2 = _gls_normal_equations(design, y, C)
+    return slope, max(err, scatter), chi2
 
 
 def _gls_normal_equations(design: NDArray[np.float64], y: NDArray[np.float64],
@@ -138,12 +184,11 @@ def _fit_entry(d: _ProbeData, k: int, f: float, warns: list[str]) -> DispersionE
                                   fac[np.ix_(resolved, resolved)])
         if kap > 0:
             v = 2 * np.pi * f / kap
-            v_e = v * kap_e / kap
+            v_e = math.hypot(v * kap_e / kap, v * _guess_rel(d.cycles, np.flatnonzero(resolved).tolist(), k))
         res = _methods(d.cycles.method[resolved, k])
         margin = float(np.min(d.cycles.margin[resolved, k]))
     else:
-        warns.append(f"harmonic {k + 1} ({f:g} Hz), fit: fewer than 3 probes have a resolved cycle count; "
-                     f"the fit's phase velocity is null")
+        warns.append(f"{_FEW_RESOLVED}\0fit\0{k + 1}")
     return DispersionEntry(harmonic=k + 1, frequency_hz=f, probe_indices=d.order, method="fit",
                            extraction=d.extraction, sigma_per_m=sig, sigma_err_per_m=sig_e,
                            phase_velocity_m_s=v, phase_velocity_err_m_s=v_e, cycle_resolution=res,
@@ -155,10 +200,9 @@ def _weak_harmonic_warnings(harmonics: Harmonics) -> list[str]:
     a, ae = harmonics.amplitude, harmonics.amplitude_err
     out = list(harmonics.warnings)
     for k in range(a.shape[1]):
-        for p in range(a.shape[0]):
-            if a[p, k] < 3 * ae[p, k]:
-                out.append(f"harmonic {k + 1} at probe {p}: amplitude below 3σ of the noise (SNR "
-                           f"{a[p, k] / ae[p, k]:.2g}); its σ and v_φ are noise-dominated")
+        weak = [p for p in range(a.shape[0]) if a[p, k] < 3 * ae[p, k]]
+        if weak:
+            out.append(f"{_WEAK}\0probe{'s' if len(weak) > 1 else ''} {', '.join(map(str, weak))}\0{k + 1}")
     return out
 
 
@@ -169,6 +213,7 @@ def dispersion_from_probes(
     dh: DeltaH | ArrayLike | None = None,
     fs_hz: float | None = None,
     speed_guess_m_s: float | None = None,
+    speed_guess_rel_err: float | None = None,
     margin_min: float = 0.25,
     close_pair_premise: bool | Literal["auto"] = "auto",
     recording: str | None = None,
@@ -191,8 +236,9 @@ def dispersion_from_probes(
         From :func:`granchute.signal.extract_harmonics`.
     x_m : array_like, shape (n_probes,)
         Probe positions [m].
-    dh, fs_hz, speed_guess_m_s, margin_min, close_pair_premise
-        Passed to :func:`resolve_cycles`.
+    dh, fs_hz, speed_guess_m_s, speed_guess_rel_err, margin_min, close_pair_premise
+        Passed to :func:`resolve_cycles`. An entry whose count rests on the guess alone has v_φ's
+        error widened by the guess's relative uncertainty (docs/cycles.md).
     recording : str, optional
         Name carried in the rows.
     correlated_errors : bool, keyword-only
@@ -212,7 +258,8 @@ def dispersion_from_probes(
     if np.unique(x).size != x.size:
         raise RecordingError(f"probe_x_m={x.tolist()} holds equal positions; give distinct probe positions")
     cyc = resolve_cycles(harmonics, x, dh=dh if broadband else None, fs_hz=fs_hz, speed_guess_m_s=speed_guess_m_s,
-                         margin_min=margin_min, close_pair_premise=close_pair_premise)
+                         speed_guess_rel_err=speed_guess_rel_err, margin_min=margin_min,
+                         close_pair_premise=close_pair_premise)
     warns = list(cyc.warnings)
     if dh is not None and correlated_errors:
         factor = pair_error_factors(dh, harmonics, x, fs_hz)
@@ -220,7 +267,7 @@ def dispersion_from_probes(
         factor = np.ones((K, P, P))
     entries, entry_warns = _entries(harmonics, x, cyc, factor)
     return DispersionTable(entries=entries, x_m=x, harmonics=harmonics, cycles=cyc,
-                           warnings=tuple(_weak_harmonic_warnings(harmonics) + warns + entry_warns),
+                           warnings=tuple(group_warnings(_weak_harmonic_warnings(harmonics) + warns + entry_warns)),
                            recording=recording, error_factor=factor)
 
 
@@ -259,7 +306,7 @@ def with_cycles(table: DispersionTable, cycles: CycleResolution, *, warnings: Se
     _, old = _entries(table.harmonics, table.x_m, table.cycles, factor)
     entries, new = _entries(table.harmonics, table.x_m, cycles, factor)
     kept = list(table.warnings)
-    for w in old:
+    for w in group_warnings(old):
         if w in kept:
             kept.remove(w)
-    return replace(table, entries=entries, cycles=cycles, warnings=tuple(kept + new + list(warnings)))
+    return replace(table, entries=entries, cycles=cycles, warnings=tuple(kept + group_warnings(new) + list(warnings)))

@@ -2,35 +2,37 @@
 
 Measured phases are known modulo 2π: Δφ = Δφ_wrapped + 2π n, and the harmonics of one forcing
 carry no information about the integer n (docs/cycles.md). For every harmonic and probe, relative
-to the most upstream probe, :func:`first_candidate` asks the strategies of
-:data:`CYCLE_STRATEGIES` in turn and keeps the first that can fix n safely:
+to the most upstream probe, every strategy of :data:`CYCLE_STRATEGIES` gives its estimate of the
+phase delay with an uncertainty, and :func:`granchute.dispersion.resolve_cycles` keeps a count only
+when no other estimate contradicts it:
 
-1. :func:`spatial_progressive` (``"progressive"``): a prediction from the wavenumber of the probes
-   already resolved at this harmonic, closer to the reference; accepted when its 3σ statistical
-   error is below half a cycle and the measured phase lies within ``margin_min`` cycles of it.
-2. :func:`broadband_cross_phase` (``"broadband"``): the cross-spectral phase of broadband content
-   (natural noise, transients) integrated up from f = 0 (:func:`granchute.signal.cross_spectral_phase`)
-   — the phase delay, not the group delay that a cross-correlation gives (the two differ by 2–8 %
-   at 1–3 Hz, a wrong cycle at 40 cycles). Used only when that content propagates
-   (:attr:`granchute.signal.CrossPhase.propagating`): common-mode lamp drift and detector noise
-   carry no delay and would give a zero cycle count.
-3. :func:`harmonic_chain` (``"progressive"``): for the probe next to the reference, the lower
-   harmonic's phase scaled by k/(k − 1), when the assumed dispersion (``dispersion_tolerance``)
-   cannot move it by half a cycle.
-4. :func:`speed_guess` (``"speed-guess"``): the user's phase-velocity guess (``--speed-guess-m-s``),
-   or the one a campaign passes from the previous frequency on the same flow. An explicit prior
-   comes before the close-pair premise, which fails silently once the closest pair spans more than
-   a wavelength.
-5. :func:`close_pair` (``"close-pair"``): for the fundamental at the probe next to the reference,
-   the premise that the pair is less than one wavelength apart, 0 < Δφ < 2π (used by default only
-   with ≥ 3 probes whose closest pair is at most a third of the array).
+1. :func:`spatial_progressive` (``"progressive"``, data): a prediction from the wavenumber of the
+   probes already resolved at this harmonic, closer to the reference, uncertain by 3σ of κ Δx.
+2. :func:`broadband_cross_phase` (``"broadband"``, data): the cross-spectral phase of broadband
+   content (natural noise, transients) integrated up from f = 0
+   (:func:`granchute.signal.cross_spectral_phase`) — the phase delay, not the group delay that a
+   cross-correlation gives (the two differ by 2–8 % at 1–3 Hz, a wrong cycle at 40 cycles). Judged by
+   the coherence of its phase increments, not by the height of a correlation peak: each window's
+   increment is uncertain by its circular spread, each bridged gap by its width times the
+   increments at its edges, and the margin carries the sum (:func:`broadband_uncertainty_cycles`).
+3. :func:`harmonic_chain` (``"progressive"``, data): for the probe next to the reference, the lower
+   harmonic's phase scaled by (k + 1)/k, uncertain by the assumed dispersion
+   (``dispersion_tolerance``) plus 3σ.
+4. :func:`speed_guess` (``"speed-guess"``, prior): the user's phase-velocity guess
+   (``--speed-guess-m-s``) or the one a campaign passes from the previous frequency, uncertain by
+   its own relative uncertainty times the predicted number of cycles.
+5. :func:`close_pair` (``"close-pair-premise"``, premise): for the fundamental at the probe next to
+   the reference, the premise that the pair is less than one wavelength apart, 0 < Δφ < 2π (used by
+   default only with ≥ 3 probes whose closest pair is at most a third of the array).
 
 Every strategy must give a positive phase delay (Δφ > 0 for a downstream probe): forced waves
-travel downstream. The margin is 0.5 − |residual| in cycles, how far the measured phase is from
-the ambiguity with the next cycle count.
+travel downstream. A count is safe when the measured phase lies at least ``margin_min`` from the
+ambiguity with the next count (0.5 − |residual| ≥ 0.25 cycles) and the estimate's own range u
+stays inside that count; the margin reported is 0.5 − |residual| − u.
 
 Each strategy is a pure function ``(CycleContext) -> Candidate | None``: None means it declines
-(it has no information, or its answer is not safe).
+(it has no information, or its answer is not safe); :func:`estimate_of` gives the estimate behind
+it, safe or not, which the resolution uses to check the strategies against each other.
 """
 
 from __future__ import annotations
@@ -48,12 +50,16 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "CYCLE_STRATEGIES",
+    "DEFAULT_SPEED_GUESS_REL_ERR",
     "Candidate",
     "CycleContext",
     "CycleStrategy",
+    "Estimate",
     "broadband_cross_phase",
+    "broadband_uncertainty_cycles",
     "close_pair",
     "cycle_count",
+    "estimate_of",
     "first_candidate",
     "harmonic_chain",
     "spatial_progressive",
@@ -63,6 +69,13 @@ __all__ = [
 
 TWO_PI = 2 * np.pi
 
+DEFAULT_SPEED_GUESS_REL_ERR = 0.2
+"""Relative uncertainty (a bound) of a speed guess given without one: 20 %, what a theory or a
+stopwatch estimate of a new flow is good to (docs/cycles.md). Give the guess's own when it is better."""
+
+SMOOTH_BINS = 16
+"""Half-width of the increment window of :func:`granchute.signal.cross_spectral_phase` (its default)."""
+
 
 class Candidate(NamedTuple):
     """A cycle count a strategy can fix, as the unwrapped phase it gives.
@@ -71,11 +84,11 @@ class Candidate(NamedTuple):
     ----------
     method : str
         Name reported in ``cycle_resolution`` (``"progressive"``, ``"broadband"``, ``"speed-guess"``,
-        ``"close-pair"``).
+        ``"close-pair-premise"``, ...).
     unwrapped_rad : float
         Δφ_wrapped + 2π n [rad], > 0.
     margin : float
-        Distance to the next cycle-count ambiguity [cycles], ≤ 0.5.
+        Distance to the next cycle-count ambiguity less the estimate's uncertainty [cycles], ≤ 0.5.
     """
 
     method: str
@@ -83,8 +96,42 @@ class Candidate(NamedTuple):
     margin: float
 
 
+class Estimate(NamedTuple):
+    """What a strategy predicts for the phase delay, safe or not.
+
+    Attributes
+    ----------
+    method : str
+        Name reported in ``cycle_resolution``.
+    kind : {"data", "prior", "premise"}
+        Data estimates come from the recording; a prior from the user or an earlier run; a premise
+        from an assumption nothing measured (the close pair).
+    predicted_rad : float
+        Predicted Δφ [rad].
+    uncertainty_cycles : float
+        Half-width u of the prediction [cycles] (about 3σ).
+    margin_override : float or None
+        A margin fixed by the strategy itself (the close-pair premise), else None.
+    """
+
+    method: str
+    kind: str
+    predicted_rad: float
+    uncertainty_cycles: float
+    margin_override: float | None = None
+
+
 def _no_cross_phase() -> CrossPhase | None:
     return None
+
+
+def _no_halves() -> tuple[CrossPhase, CrossPhase] | None:
+    return None
+
+
+MIN_SIGNIFICANCE = 5.0
+"""Correlation peak [RMS] below which broadband content is taken as not propagating: the largest
+of many noise values is about 5 (a smeared but real peak of dispersing noise stays above)."""
 
 
 @dataclass(frozen=True)
@@ -115,11 +162,15 @@ class CycleContext:
         Fractional change of v_φ allowed between successive harmonics [-].
     speed_guess_m_s : float or None
         Phase-velocity guess [m/s].
+    speed_guess_rel_err : float
+        Relative uncertainty of the guess [-]; the margin of a guess-based count carries it.
     close_pair_premise : bool
         Whether the close-pair premise 0 < Δφ < 2π may be used.
     cross_phase : callable
         Returns the broadband cross-spectral phase between the reference and ``probe``
         (:class:`granchute.signal.CrossPhase`), or None without broadband data; computed on demand.
+    cross_phase_halves : callable
+        The same on each half of the record, or None; the broadband count must hold on both.
     """
 
     harmonic_index: int
@@ -133,8 +184,10 @@ class CycleContext:
     margin_min: float = 0.25
     dispersion_tolerance: float = 0.05
     speed_guess_m_s: float | None = None
+    speed_guess_rel_err: float = 0.0
     close_pair_premise: bool = False
     cross_phase: Callable[[], CrossPhase | None] = _no_cross_phase
+    cross_phase_halves: Callable[[], tuple[CrossPhase, CrossPhase] | None] = _no_halves
 
     @property
     def reference(self) -> int:
@@ -170,19 +223,36 @@ def cycle_count(residual_rad: float) -> tuple[int, float]:
     return int(n), float(0.5 - abs(c - n))
 
 
-def _nearest(ctx: CycleContext, method: str, predicted_rad: float) -> Candidate | None:
-    """The cycle count nearest a prediction, when its margin is enough and the delay positive."""
-    n, margin = cycle_count(predicted_rad - ctx.wrapped_rad)
-    if margin >= ctx.margin_min and ctx.wrapped_rad + 2 * np.pi * n > 0:
-        return Candidate(method, ctx.wrapped_rad + 2 * np.pi * n, margin)
+def judge(ctx: CycleContext, est: Estimate) -> tuple[int, float, float]:
+    """(n, raw margin, margin) of an estimate: the nearest count, 0.5 − |residual|, and that less u [cycles]."""
+    n, raw = cycle_count(est.predicted_rad - ctx.wrapped_rad)
+    if est.margin_override is not None:
+        return n, est.margin_override, est.margin_override
+    return n, raw, raw - est.uncertainty_cycles
+
+
+def accepts(ctx: CycleContext, raw_margin: float, margin: float, unwrapped_rad: float) -> bool:
+    """Whether a count is safe: the measured phase at least ``margin_min`` from the ambiguity, the
+    estimate's whole range u inside the count (margin > 0), and a positive delay."""
+    return raw_margin >= ctx.margin_min and margin > 0 and unwrapped_rad > 0
+
+
+def _accept(ctx: CycleContext, est: Estimate | None) -> Candidate | None:
+    """The estimate's count when :func:`accepts` says it is safe, with the margin less u."""
+    if est is None:
+        return None
+    n, raw, margin = judge(ctx, est)
+    unwrapped = ctx.wrapped_rad + TWO_PI * n
+    if accepts(ctx, raw, margin, unwrapped):
+        return Candidate(est.method, float(unwrapped), float(margin))
     return None
 
 
-def spatial_progressive(ctx: CycleContext) -> Candidate | None:
-    """Predict from the wavenumber κ fitted through the origin to the probes resolved upstream of ``probe``.
+def progressive_estimate(ctx: CycleContext) -> Estimate | None:
+    """κ Δx from the wavenumber κ fitted through the origin to the probes resolved upstream of ``probe``.
 
-    κ = Σ w x φ / Σ w x² over those probes (x, φ relative to the reference, w = 1/σ_φ²); declines
-    when none is resolved or when 3σ of the prediction κ Δx reaches half a cycle.
+    κ = Σ w x φ / Σ w x² over those probes (x, φ relative to the reference, w = 1/σ_φ²); None when
+    none is resolved. u is 3σ of κ Δx and of the measured phase.
     """
     k, p, x, ref = ctx.harmonic_index, ctx.probe, ctx.x_m, ctx.reference
     perr = ctx.phase_err_rad
@@ -195,42 +265,151 @@ def spatial_progressive(ctx: CycleContext) -> Candidate | None:
     wq = 1.0 / np.array([max(perr[q] ** 2 + perr[ref] ** 2, 1e-30) for q in rs])
     kap = float(np.sum(wq * xq * ph) / np.sum(wq * xq**2))
     kap_err = float(1.0 / math.sqrt(np.sum(wq * xq**2)))
-    u = 3 * math.hypot(kap_err * dx, ctx.stat_err_rad) / (2 * np.pi)
-    if u >= 0.5:
+    u = 3 * math.hypot(kap_err * dx, ctx.stat_err_rad) / TWO_PI
+    return Estimate("progressive", "data", kap * dx, u)
+
+
+def spatial_progressive(ctx: CycleContext) -> Candidate | None:
+    """Accept :func:`progressive_estimate` when its margin (uncertainty included) is enough.
+
+    Declines when none is resolved upstream or when 3σ of the prediction reaches half a cycle.
+    """
+    est = progressive_estimate(ctx)
+    if est is None or est.uncertainty_cycles >= 0.5:
         return None
-    return _nearest(ctx, "progressive", kap * dx)
+    return _accept(ctx, est._replace(uncertainty_cycles=0.0))
+
+
+def _low_band(cp: CrossPhase, smooth_bins: int) -> tuple[int, float, float] | None:
+    """(i0, correction [rad], its 1σ [rad]) of θ below the first coherent window.
+
+    :func:`granchute.signal.cross_spectral_phase` carries the first coherent window's increment down
+    to f = 0 over the i0 bins below it. Its mean over the first coherent stretch (up to three
+    windows) is less noisy: the correction i0 (⟨inc⟩ − inc_first) moves θ at every frequency; its
+    error is i0 times the error of that mean plus half the difference (a changing group delay).
+    """
+    rel = np.asarray(cp.reliable, dtype=bool)
+    idx = np.flatnonzero(rel)
+    if idx.size == 0 or idx[0] == 0:
+        return None
+    i0 = int(idx[0])
+    theta = np.asarray(cp.phase_rad, dtype=np.float64)
+    run = i0
+    while run + 1 < rel.size and rel[run + 1] and run - i0 < 3 * (2 * smooth_bins + 1):
+        run += 1
+    first = float(theta[i0]) / i0
+    if run == i0:
+        return i0, 0.0, 0.0
+    mean = float(theta[run] - theta[i0]) / (run - i0)
+    cons = float(np.clip(np.mean(np.asarray(cp.consistency)[i0:run + 1]), 1e-6, 1.0))
+    err = math.sqrt(-2.0 * math.log(cons)) / math.sqrt(run - i0 + 2 * smooth_bins + 1)
+    return i0, i0 * (mean - first), i0 * (err + 0.5 * abs(mean - first))
+
+
+def broadband_uncertainty_cycles(cp: CrossPhase, f_hz: float, smooth_bins: int = SMOOTH_BINS) -> float | None:
+    """Uncertainty u [cycles] of the integrated cross-spectral phase θ(f), about 3σ; None without data.
+
+    Each coherent window's mean increment is uncertain by s/√(2·``smooth_bins`` + 1), with s =
+    √(−2 ln R) the circular spread of its mean resultant length R; θ(f) sums one increment per bin.
+    A bridged gap of G bins (mains, harmonic lines, incoherent windows) interpolates the increments
+    at its edges linearly: it is uncertain by G times their error (plus half their difference where
+    the gap reaches past the last coherent window); the band below the first coherent window as
+    :func:`_low_band` says. u = 3σ/2π.
+    None when no bin up to ``f_hz`` is coherent.
+    """
+    f = np.asarray(cp.frequency_hz)
+    rel = np.asarray(cp.reliable, dtype=bool)
+    cons = np.clip(np.asarray(cp.consistency, dtype=np.float64), 1e-6, 1.0)
+    sel = f <= f_hz
+    idx = np.flatnonzero(rel & sel)
+    if idx.size == 0:
+        return None
+    inc_err = np.sqrt(-2.0 * np.log(cons)) / math.sqrt(2 * smooth_bins + 1)
+    theta = np.asarray(cp.phase_rad, dtype=np.float64)
+    inc = np.diff(theta, prepend=theta[0])
+    var = float(np.sum(inc_err[idx] ** 2))
+    low = _low_band(cp, smooth_bins)
+    if low is not None:
+        var += low[2] ** 2
+    m = int(np.count_nonzero(sel))
+    gaps = np.flatnonzero(~rel[:m])
+    gaps = gaps[gaps > idx[0]]
+    if gaps.size:
+        breaks = np.flatnonzero(np.diff(gaps) > 1)
+        for a, b in zip(np.concatenate([[gaps[0]], gaps[breaks + 1]]), np.concatenate([gaps[breaks], [gaps[-1]]]),
+                        strict=True):
+            right = b + 1 if b + 1 < rel.size and rel[b + 1] else None
+            edges = [a - 1] + ([right] if right is not None else [])
+            spread = 0.5 * abs(float(inc[edges[0]] - inc[edges[-1]])) if right is None else 0.0
+            var += ((b - a + 1) * (max(float(inc_err[e]) for e in edges) + spread)) ** 2
+    return float(3.0 * math.sqrt(var) / TWO_PI)
+
+
+def broadband_estimate(ctx: CycleContext) -> Estimate | None:
+    """θ(f) of the broadband cross-spectral phase and its uncertainty, when the content moves downstream.
+
+    None without broadband data, when no window up to the frequency is coherent, when the
+    correlation peak is below :data:`MIN_SIGNIFICANCE` or the content has no delay beyond its
+    own uncertainty (θ/2π ≤ u; common-mode lamp noise is coherent between the probes but does not
+    travel, and would give a zero cycle count), when the phase delay θ/2πf and the correlation
+    delay differ by more than 2x (the group and phase velocities of a granular wave differ by
+    20 % at most, Forterre & Pouliquen 2003, fig. 8), or when either half of the record gives
+    another count beyond its own uncertainty (a slip of the integration).
+    """
+    cp = ctx.cross_phase()
+    if cp is None or not getattr(cp, "delay_s", 0.0) > 0 or getattr(cp, "significance", np.inf) < MIN_SIGNIFICANCE:
+        return None
+    est = _theta(cp, ctx.frequency_hz)
+    if est is None or not est[0] / TWO_PI > max(est[1], 0.05):
+        return None  # no delay beyond 3σ: content common to the probes (lamp), not a wave
+    th, u = est
+    ratio = th / (TWO_PI * ctx.frequency_hz * cp.delay_s)
+    if not 0.5 <= ratio <= 2.0:
+        return None  # phase delay and correlation delay of one wave differ by far less than 2x
+    halves = ctx.cross_phase_halves()
+    if halves is not None:
+        n = round((th - ctx.wrapped_rad) / TWO_PI)
+        for half in halves:
+            eh = _theta(half, ctx.frequency_hz)
+            if eh is None:
+                continue
+            nh, raw = cycle_count(eh[0] - ctx.wrapped_rad)
+            if nh != n and raw - eh[1] > 0:
+                return None  # a half of the record excludes the whole record's count: a slip
+    return Estimate("broadband", "data", th, u + 3 * ctx.stat_err_rad / TWO_PI)
+
+
+def _theta(cp: CrossPhase, f_hz: float) -> tuple[float, float] | None:
+    """(θ(f) [rad] with the low band's correction, u [cycles]) of one cross-spectral phase, or None."""
+    th = cp.phase_at(f_hz)
+    u = broadband_uncertainty_cycles(cp, f_hz)
+    if th is None or u is None:
+        return None
+    low = _low_band(cp, SMOOTH_BINS)
+    return (th + (low[1] if low is not None else 0.0)), u
 
 
 def broadband_cross_phase(ctx: CycleContext) -> Candidate | None:
-    """Predict from the broadband cross-spectral phase at this frequency, when that content propagates.
-
-    Declines without broadband data, when the content does not propagate, or when more than half
-    of the band around the frequency is bridged (mains and harmonic lines).
-    """
-    cp = ctx.cross_phase()
-    if cp is None or not cp.propagating:
-        return None
-    f = ctx.frequency_hz
-    th = cp.phase_at(f)
-    if th is None or cp.gap_fraction(f) > 0.5:
-        return None
-    return _nearest(ctx, "broadband", th)
+    """Accept :func:`broadband_estimate` when its margin, its uncertainty included, is enough."""
+    return _accept(ctx, broadband_estimate(ctx))
 
 
-def harmonic_chain(ctx: CycleContext) -> Candidate | None:
-    """For the probe next to the reference, scale the resolved phase of harmonic k − 1 by (k + 1)/k.
-
-    Declines at the fundamental, for other probes, when harmonic k − 1 is unresolved, or when the
-    allowed dispersion plus 3σ of the scaled phase reaches half a cycle.
-    """
+def harmonic_chain_estimate(ctx: CycleContext) -> Estimate | None:
+    """The resolved phase of harmonic k − 1 at the probe next to the reference, scaled by (k + 1)/k."""
     k, p = ctx.harmonic_index, ctx.probe
     if not (ctx.next_to_reference and k > 0 and np.isfinite(ctx.resolved_rad[p, k - 1])):
         return None
     pred = ctx.resolved_rad[p, k - 1] * (k + 1) / k
-    u = ctx.dispersion_tolerance * abs(pred) / (2 * np.pi) + 3 * ctx.stat_err_rad * (k + 1) / k / (2 * np.pi)
-    if u >= 0.5:
+    u = ctx.dispersion_tolerance * abs(pred) / TWO_PI + 3 * ctx.stat_err_rad * (k + 1) / k / TWO_PI
+    return Estimate("progressive", "data", float(pred), float(u))
+
+
+def harmonic_chain(ctx: CycleContext) -> Candidate | None:
+    """Accept :func:`harmonic_chain_estimate` when the dispersion allowed plus 3σ stay below half a cycle."""
+    est = harmonic_chain_estimate(ctx)
+    if est is None or est.uncertainty_cycles >= 0.5:
         return None
-    return _nearest(ctx, "progressive", pred)
+    return _accept(ctx, est._replace(uncertainty_cycles=0.0))
 
 
 def speed_guess_prediction(ctx: CycleContext) -> float | None:
@@ -242,23 +421,35 @@ def speed_guess_prediction(ctx: CycleContext) -> float | None:
     return float(2 * np.pi * ctx.frequency_hz * dx / v)
 
 
-def speed_guess(ctx: CycleContext) -> Candidate | None:
-    """Predict from the phase-velocity guess; declines without one or when its margin is too small."""
+def speed_guess_estimate(ctx: CycleContext) -> Estimate | None:
+    """The guess's phase delay, uncertain by its relative error times the cycles it predicts."""
     pred = speed_guess_prediction(ctx)
-    return None if pred is None else _nearest(ctx, "speed-guess", pred)
+    if pred is None:
+        return None
+    return Estimate("speed-guess", "prior", pred, ctx.speed_guess_rel_err * pred / TWO_PI)
 
 
-def close_pair(ctx: CycleContext) -> Candidate | None:
-    """At the fundamental and the probe next to the reference, take 0 < Δφ < 2π when allowed.
+def speed_guess(ctx: CycleContext) -> Candidate | None:
+    """Accept :func:`speed_guess_estimate` when its margin, the guess's uncertainty included, is enough."""
+    return _accept(ctx, speed_guess_estimate(ctx))
 
-    The margin is min(0.5, 1 − Δφ/2π): a delay close to a whole cycle is not safe.
+
+def close_pair_estimate(ctx: CycleContext) -> Estimate | None:
+    """The premise 0 < Δφ < 2π at the fundamental and the probe next to the reference, when allowed.
+
+    Its margin is min(0.5, 1 − Δφ/2π): a delay close to a whole cycle is not safe.
     """
     if not (ctx.close_pair_premise and ctx.harmonic_index == 0 and ctx.next_to_reference):
         return None
     dw = ctx.wrapped_rad
-    un = dw if dw > 0 else dw + 2 * np.pi
-    mg = min(0.5, 1.0 - un / (2 * np.pi))
-    return Candidate("close-pair", float(un), float(mg)) if mg >= ctx.margin_min else None
+    un = dw if dw > 0 else dw + TWO_PI
+    mg = min(0.5, 1.0 - un / TWO_PI)
+    return Estimate("close-pair-premise", "premise", float(un), 0.0, float(mg))
+
+
+def close_pair(ctx: CycleContext) -> Candidate | None:
+    """Accept :func:`close_pair_estimate` when its margin is enough."""
+    return _accept(ctx, close_pair_estimate(ctx))
 
 
 CYCLE_STRATEGIES: tuple[CycleStrategy, ...] = (
@@ -269,6 +460,20 @@ CYCLE_STRATEGIES: tuple[CycleStrategy, ...] = (
     close_pair,
 )
 """The strategies in the order they are asked (the numbered list of this module's docstring)."""
+
+_ESTIMATES: dict[CycleStrategy, Callable[[CycleContext], Estimate | None]] = {
+    spatial_progressive: progressive_estimate,
+    broadband_cross_phase: broadband_estimate,
+    harmonic_chain: harmonic_chain_estimate,
+    speed_guess: speed_guess_estimate,
+    close_pair: close_pair_estimate,
+}
+
+
+def estimate_of(strategy: CycleStrategy, ctx: CycleContext) -> Estimate | None:
+    """The estimate behind a registered strategy (None when it has no information at all)."""
+    fn = _ESTIMATES.get(strategy)
+    return None if fn is None else fn(ctx)
 
 
 def first_candidate(ctx: CycleContext, strategies: Sequence[CycleStrategy] = CYCLE_STRATEGIES) -> Candidate | None:

@@ -1,0 +1,190 @@
+"""The cycle counts and errors of granchute.dispersion on a corpus of lab-like recordings that
+granchute has never seen (tests/labsynth/corpus.py, from the independent generator).
+
+Asserted over the whole corpus:
+
+- no wrong cycle count is reported as resolved (every pair entry with a phase velocity has the
+  planted number of cycles between its probes);
+- v_phi is resolved wherever the independent reference below resolves it from the same data;
+- sigma and v_phi lie within 4 of their reported errors of the planted values;
+- the reported errors are not more than 2x too large: the RMS pull over the corpus is >= 0.5.
+
+The independent reference (:func:`reference_resolves`) is a truth-aware check that the phase
+increments of the natural noise's cross-spectrum determine the count: its own FFT of -ln(I - dark)
+per probe, the cross-spectrum's bin-to-bin phase increments averaged over 33 bins, the lines of the
+forcing and the lamp left out and bridged, summed from 0.3 Hz, where it starts from the planted phase
+delay (the one thing it takes from the truth). It resolves a harmonic when that sum lands within
+0.15 cycles of the planted phase delay on the whole record and on each half of it. It shares no
+code with granchute.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from granchute import dispersion
+from granchute.recording import Recording
+from tests.labsynth.corpus import CASES, Case, build
+
+REF_TOL_CYCLES = 0.15
+
+
+def _recording(case: Case, rec: dict) -> Recording:
+    t = rec["truth"]
+    kw = {}
+    if case.give_adc_range:
+        kw = {"adc_min_counts": rec["adc_min"], "adc_max_counts": rec["adc_max"]}
+    return Recording(intensity=rec["intensity"], fs_hz=rec["fs_hz"], probe_x_m=rec["probe_x_m"], la_m=t["la_m"],
+                     forcing_hz=t["f0_hz"] if case.give_forcing else None, dark_counts=t["dark"],
+                     source=case.name, **kw)
+
+
+def _delay_sum(y0: np.ndarray, yp: np.ndarray, fs: float, f_lines: list[float], *, f_start: float,
+               theta_start: float, f_end: float) -> float:
+    """Phase delay [rad] at f_end from the averaged cross-spectral increments summed from f_start."""
+    n = y0.size
+    tt = np.arange(n) / fs
+    cols = [np.ones(n), tt]
+    for fl in f_lines:
+        if fl < fs / 2:
+            cols += [np.cos(2 * np.pi * fl * tt), np.sin(2 * np.pi * fl * tt)]
+    A = np.column_stack(cols)
+    # the forced lines and a trend taken out by least squares, then no window: neighbouring bins independent
+    Y0 = np.fft.rfft(y0 - A @ np.linalg.lstsq(A, y0, rcond=None)[0])
+    Yp = np.fft.rfft(yp - A @ np.linalg.lstsq(A, yp, rcond=None)[0])
+    f = np.fft.rfftfreq(n, 1 / fs)
+    S = Yp * np.conj(Y0)
+    d = S[1:] * np.conj(S[:-1])
+    d = d / np.maximum(np.abs(d), 1e-300)
+    keep = (f[1:] >= f_start) & (f[1:] <= f_end + 2)
+    for fl in f_lines:
+        keep &= np.abs(f[1:] - fl) > 0.4
+    d = np.where(keep, d, 0)
+    D = np.convolve(d, np.ones(33), mode="same")
+    good = np.flatnonzero(keep & (np.abs(D) > 0))
+    inc = np.interp(np.arange(d.size), good, np.angle(D[good]))  # bridged linearly over left-out bins
+    i0, i1 = int(np.searchsorted(f, f_start)), int(np.searchsorted(f, f_end)) - 1
+    theta = theta_start * f[i0] / f_start - np.sum(inc[i0:i1])  # S = Yp conj(Y0) turns by -k dx
+    return float(theta - inc[i1] * (f_end - f[i1]) / (f[1] - f[0]))  # the last fraction of a bin
+
+
+def reference_resolves(rec: dict, p: int, k: int) -> bool:
+    """Whether the natural noise's cross-spectrum (probe 0 to p) determines harmonic k's count."""
+    t = rec["truth"]
+    if rec.get("natural_noise_m", None) == 0:
+        return False
+    x = rec["probe_x_m"]
+    dx = x[p] - x[0]
+    f0 = t["apparent_f0_hz"]
+    v = t["phase_velocity_m_s"]
+    kk = np.arange(1, v.size + 1)
+    fs = rec["fs_hz"]
+    y = -np.log(np.asarray(rec["intensity"], float) - np.asarray(t["dark"], float)[:, None])
+    lines = [j * f0 for j in range(1, v.size + 2)] + [100.0, 200.0]
+    f_end = (k + 1) * f0
+    truth = t["wavenumber_per_m"][k] * dx
+    start = 0.3
+    theta0 = 2 * np.pi * start * dx / float(np.interp(start, f0 * kk, v))
+    n = y.shape[1]
+    for a, b in ((0, n), (0, n // 2), (n // 2, n)):
+        got = _delay_sum(y[0, a:b], y[p, a:b], fs, lines, f_start=start, theta_start=theta0, f_end=f_end)
+        if abs(got - truth) / (2 * np.pi) > REF_TOL_CYCLES:
+            return False
+    return True
+
+
+def _analyse(case: Case):
+    rec = build(case)
+    rec["natural_noise_m"] = case.gen.get("natural_noise_m", 5e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tab = dispersion.analyze_recording(_recording(case, rec), speed_guess_m_s=case.speed_guess_m_s,
+                                           speed_guess_rel_err=case.speed_guess_rel_err)
+    return rec, tab
+
+
+def corpus_rows() -> list[dict]:
+    """One row per (case, entry): truth, reported, pulls, and whether the reference resolves it."""
+    rows = []
+    for case in CASES:
+        rec, tab = _analyse(case)
+        t = rec["truth"]
+        x = rec["probe_x_m"]
+        for e in tab.entries:
+            k = e.harmonic - 1
+            if k >= t["sigma_per_m"].size:
+                continue
+            i, j = e.probe_indices[0], e.probe_indices[-1]
+            true_dphi = t["wavenumber_per_m"][k] * (x[j] - x[i])
+            row = {"case": case.name, "k": e.harmonic, "probes": "-".join(map(str, e.probe_indices)),
+                   "method": e.method, "sigma_true": t["sigma_per_m"][k], "sigma": e.sigma_per_m,
+                   "sigma_err": e.sigma_err_per_m, "v_true": t["phase_velocity_m_s"][k], "v": e.phase_velocity_m_s,
+                   "v_err": e.phase_velocity_err_m_s, "res": e.cycle_resolution, "margin": e.cycle_margin,
+                   "true_cycles": true_dphi / (2 * np.pi), "wrong": False, "ref": False}
+            if e.method == "pair" and e.delta_phase_rad is not None:
+                row["wrong"] = abs(e.delta_phase_rad - true_dphi) > math.pi
+            if e.method == "pair" and i == 0:
+                row["ref"] = reference_resolves(rec, j, k)
+            row["sigma_pull"] = (e.sigma_per_m - row["sigma_true"]) / e.sigma_err_per_m if e.sigma_err_per_m else None
+            row["v_pull"] = (e.phase_velocity_m_s - row["v_true"]) / e.phase_velocity_err_m_s if (
+                e.phase_velocity_m_s is not None and e.phase_velocity_err_m_s) else None
+            rows.append(row)
+    return rows
+
+
+def print_table(rows: list[dict]) -> None:
+    def f(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    print(f"{'case':34} {'k':>2} {'probes':>9} {'sig_true':>8} {'sigma':>8} {'pull':>6} {'v_true':>7} "
+          f"{'v_phi':>8} {'pull':>6} {'cycles':>6} {'ref':>3}  cycle_resolution")
+    for r in rows:
+        print(f"{r['case']:34} {r['k']:>2} {r['probes']:>9} {r['sigma_true']:8.3f} {f(r['sigma'], '8.3f')} "
+              f"{f(r['sigma_pull'], '6.2f')} {r['v_true']:7.4f} {f(r['v'], '8.4f')} {f(r['v_pull'], '6.2f')} "
+              f"{r['true_cycles']:6.2f} {'yes' if r['ref'] else '':>3}  {r['res'] or 'unresolved'}"
+              f"{' WRONG' if r['wrong'] else ''}")
+
+
+@pytest.fixture(scope="module")
+def rows():
+    out = corpus_rows()
+    print_table(out)
+    return out
+
+
+def test_the_corpus_is_what_the_issue_asks_for():
+    assert len(CASES) >= 30
+    n_probes = {len(c.gen["probe_x_m"]) for c in CASES}
+    assert {2, 3, 4, 5} <= n_probes
+    assert min(c.gen["duration_s"] for c in CASES) <= 3 and max(c.gen["duration_s"] for c in CASES) >= 60
+
+
+def test_no_wrong_cycle_count_is_reported_as_resolved(rows):
+    wrong = [(r["case"], r["k"], r["probes"], r["res"]) for r in rows if r["wrong"]]
+    assert wrong == []
+
+
+def test_v_phi_is_resolved_wherever_the_reference_resolves_it(rows):
+    ref = [r for r in rows if r["ref"]]
+    assert len(ref) >= 3  # the reference is strict (0.15 cycles on both halves): few entries, but the check bites
+    missed = [(r["case"], r["k"], r["probes"]) for r in ref if r["v"] is None]
+    assert missed == []
+
+
+def test_sigma_and_v_phi_lie_within_4_errors(rows):
+    far = [(r["case"], r["k"], r["probes"], "sigma", round(r["sigma_pull"], 2)) for r in rows
+           if r["sigma_pull"] is not None and abs(r["sigma_pull"]) > 4]
+    far += [(r["case"], r["k"], r["probes"], "v", round(r["v_pull"], 2)) for r in rows
+            if r["v_pull"] is not None and abs(r["v_pull"]) > 4]
+    assert far == []
+
+
+def test_errors_are_not_more_than_twice_too_large(rows):
+    pulls = [r["sigma_pull"] for r in rows if r["sigma_pull"] is not None]
+    pulls += [r["v_pull"] for r in rows if r["v_pull"] is not None]
+    assert len(pulls) > 100
+    assert math.sqrt(np.mean(np.square(pulls))) >= 0.5
