@@ -149,10 +149,30 @@ def print_table(rows: list[dict]) -> None:
               f"{' WRONG' if r['wrong'] else ''}")
 
 
+def print_summary(rows: list[dict]) -> None:
+    """One row per recording: its fundamental over the widest pair (truth, reported, pulls, resolution),
+    and over all its entries the number resolved, wrong, and the largest |pull|."""
+    def f(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    print(f"{'case':34} {'sig_true':>8} {'sigma':>8} {'pull':>6} {'v_true':>6} {'v_phi':>8} {'pull':>6} "
+          f"{'resolved':>8} {'wrong':>5} {'max|pull|':>9}  cycle_resolution (fundamental, widest pair)")
+    for case in dict.fromkeys(r["case"] for r in rows):
+        rs = [r for r in rows if r["case"] == case]
+        pairs = [r for r in rs if r["method"] == "pair" and r["k"] == 1 and r["probes"].startswith("0-")]
+        r = max(pairs, key=lambda q: q["true_cycles"])
+        pulls = [abs(q[c]) for q in rs for c in ("sigma_pull", "v_pull") if q[c] is not None]
+        n_res = sum(q["v"] is not None for q in rs)
+        print(f"{case:34} {r['sigma_true']:8.3f} {f(r['sigma'], '8.3f')} {f(r['sigma_pull'], '6.2f')} "
+              f"{r['v_true']:6.3f} {f(r['v'], '8.4f')} {f(r['v_pull'], '6.2f')} {n_res:>4}/{len(rs):<3} "
+              f"{sum(q['wrong'] for q in rs):>5} {max(pulls):9.2f}  {r['res'] or 'unresolved'}")
+
+
 @pytest.fixture(scope="module")
 def rows():
     out = corpus_rows()
     print_table(out)
+    print_summary(out)
     return out
 
 

@@ -90,7 +90,8 @@ def test_monte_carlo_sigma_and_phase_velocity_errors_are_calibrated():
     H = signal.extract_harmonics(np.vstack([Y1, Y2]), fs, f0, harmonics=1)
     zs, zv = [], []
     for k in range(n_trials):
-        tab = dispersion.dispersion_from_probes(_pair_rows(H, k, n_trials + k), [0.5, 0.5 + dx], speed_guess_m_s=v)
+        tab = dispersion.dispersion_from_probes(_pair_rows(H, k, n_trials + k), [0.5, 0.5 + dx], speed_guess_m_s=v,
+                                               speed_guess_rel_err=0.0)  # an exact guess: no widening
         e = tab.entries[0]
         zs.append((e.sigma_per_m - sig) / e.sigma_err_per_m)
         zv.append((e.phase_velocity_m_s - v) / e.phase_velocity_err_m_s)
@@ -117,7 +118,7 @@ def test_monte_carlo_pair_and_fit_errors_calibrated_with_correlated_probe_noise(
     for k in range(n_trials):
         rows = _rows(H, [3 * k, 3 * k + 1, 3 * k + 2])
         tab = dispersion.dispersion_from_probes(rows, x, dh=Y[k], fs_hz=fs, speed_guess_m_s=float(v_phi(f0)),
-                                               broadband=False)
+                                               speed_guess_rel_err=0.0, broadband=False)
         for e in tab.entries:
             z.setdefault(e.probe_indices, []).append(((e.sigma_per_m - sigma(f0)) / e.sigma_err_per_m,
                                                       (e.phase_velocity_m_s - v_phi(f0)) / e.phase_velocity_err_m_s))
@@ -378,9 +379,14 @@ def test_data_quality_warning_collected_in_analysis():
     rec = Recording(intensity=c, fs_hz=fs, probe_x_m=np.array([0.1, 0.2]), dark_counts=100.0, forcing_hz=f0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        tab = dispersion.analyze_recording(rec, harmonics=1, speed_guess_m_s=0.3)
+        tab = dispersion.analyze_recording(rec, harmonics=1, speed_guess_m_s=0.3, emit_warnings=False)
     assert any("masked" in w for w in tab.warnings)
     assert any("L_a is unknown" in w for w in tab.warnings)
+    from granchute.errors import GranchuteWarning
+
+    with pytest.warns(GranchuteWarning) as issued:  # by default also issued, so that a notebook shows them
+        dispersion.analyze_recording(rec, harmonics=1, speed_guess_m_s=0.3)
+    assert {str(w.message) for w in issued} >= set(tab.warnings)
 
 
 def test_the_analysis_chain_imports_neither_scipy_nor_dask_nor_pyfftw_interfaces():

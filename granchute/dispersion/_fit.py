@@ -133,7 +133,8 @@ def _line_fit(x: NDArray[np.float64], y: NDArray[np.float64], e: NDArray[np.floa
 
     The error is the larger of the propagated one and the scatter error, the weighted fit's error
     times √(χ²/dof) of its residuals (with uneven spacings an error that the harmonics or the
-    correlation between probes misjudge shows as scatter about the line).
+    correlation between probes misjudge shows as scatter about the line). Only with 2 or more
+    degrees of freedom (4 probes): one χ² draw would inflate a 3-probe fit's 1σ coverage to ~75 %.
 
     Weighted least squares with errors ``e``; when some pair variance factor f_ij
     (:func:`pair_error_factor`) differs from 1, generalised least squares with
@@ -143,7 +144,7 @@ def _line_fit(x: NDArray[np.float64], y: NDArray[np.float64], e: NDArray[np.floa
     fit = weighted_least_squares(design, y, sigma=e)
     slope, err, chi2 = float(fit.coefficients[1]), float(fit.errors[1]), fit.chi2
     dof = x.size - 2
-    scatter = err * math.sqrt(chi2 / dof) if dof >= 1 else 0.0  # the slope's error from the residuals
+    scatter = err * math.sqrt(chi2 / dof) if dof >= 2 else 0.0  # the slope's error from the residuals
     if not np.all(factor == 1.0):
         v = e**2
         C = (1.0 - factor) * (v[:, None] + v[None, :]) / 2.0
