@@ -35,6 +35,12 @@ ExperimentFn = Callable[[dict[str, Any], float | None, str | None], list[dict[st
 """``(scene tables, speed_guess_m_s, speed_guess_source) -> rows`` of one run."""
 
 
+CHAINED_GUESS_REL_ERR = 0.05
+"""Relative uncertainty of a speed guess chained from the same flow's run at the next lower frequency:
+the change of v_phi over an octave that ``analyze --same-flow`` allows too (the sweep's steps are at
+most about an octave)."""
+
+
 def run_experiment(scene: dict[str, Any], speed_guess_m_s: float | None,
                    speed_guess_source: str | None) -> list[dict[str, Any]]:
     """One virtual experiment and its analysis: simulate the scene, analyse the recording.
@@ -47,7 +53,11 @@ def run_experiment(scene: dict[str, Any], speed_guess_m_s: float | None,
     from granchute import scene as scene_mod
 
     rec = scene_mod.run_scene(scene_mod.load_scene(scene))
-    table = dispersion.analyze_recording(rec, harmonics=10, speed_guess_m_s=speed_guess_m_s, emit_warnings=False)
+    # a guess chained from the flow's run at the next lower frequency is good to the dispersion one
+    # octave allows; the theory's seed keeps the analysis's default uncertainty (docs/cycles.md)
+    rel_err = CHAINED_GUESS_REL_ERR if speed_guess_source == "sweep" else None
+    table = dispersion.analyze_recording(rec, harmonics=10, speed_guess_m_s=speed_guess_m_s,
+                                         speed_guess_rel_err=rel_err, emit_warnings=False)
     truth = rec.truth() or {}
     rows = table.to_dict()
     for row in rows:
