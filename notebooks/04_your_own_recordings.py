@@ -194,7 +194,9 @@ plots.plot_traces_and_spectra(spec.t_s, spec.dh, spec.x_m, spec.frequency_hz, sp
 #   the probes, so $0 < \Delta\varphi < 2\pi$: $n = 0$ (the *close-pair premise*, checked below);
 # - each higher frequency takes as its speed guess the phase velocity just measured one frequency
 #   lower. A guess good to $\pm 1/(2n)$ fixes $n$: ±20 % at 2.4 cycles, ±5 % at 9 cycles, while
-#   $v_\varphi$ changes by a few % from one frequency to the next.
+#   $v_\varphi$ changes by a few % from one frequency to the next. We tell the analysis that the
+#   guess is good to 5 % (`speed_guess_rel_err=0.05`); it refuses a count the guess cannot fix, and
+#   a guess the data contradict. (`granchute analyze run-*.mat --same-flow` chains the same way.)
 #
 # Each row says how its cycle count was fixed (`cycle_resolution`).
 
@@ -202,17 +204,22 @@ plots.plot_traces_and_spectra(spec.t_s, spec.dh, spec.x_m, spec.frequency_hz, sp
 def analyze_sweep(files, bench, la_m, harmonics=2):
     """The dispersion table of one flow's runs {f: file}, the cycle count chained from low to high f."""
     rows, v_prev = [], None
-    for f_hz, path in sorted(files.items()):
+    for i, (f_hz, path) in enumerate(sorted(files.items())):
         rec = read_mapped(path, InputMapping(forcing_hz=f_hz, la_m=la_m), bench)
-        if v_prev is None:   # the lowest frequency: the probes are less than a wavelength apart
+        if i == 0:   # the lowest frequency: the probes are less than a wavelength apart
             dh = signal.recording_to_dh(rec)
             h = signal.extract_harmonics(dh, f0_hz=f_hz, harmonics=harmonics)
             table = dispersion.dispersion_from_probes(h, rec.probe_x_m, dh=dh, close_pair_premise=True)
         else:
-            table = dispersion.analyze_recording(rec, harmonics=harmonics, speed_guess_m_s=v_prev)
+            # the guess is good to the few % v_phi changes between neighbouring frequencies: say so
+            table = dispersion.analyze_recording(rec, harmonics=harmonics, speed_guess_m_s=v_prev,
+                                                 speed_guess_rel_err=0.05)
         df = table.to_frame().assign(run_hz=f_hz)
         rows.append(df)
         fundamental = df[(df["harmonic"] == 1) & (df["method"] == "pair")].iloc[0]
+        if pd.isna(fundamental["phase_velocity_m_s"]):   # not fixed: say so, keep the last guess
+            print(f"{f_hz:4g} Hz: cycle count not fixed by a guess good to 5 % (v_phi null)")
+            continue
         v_prev = fundamental["phase_velocity_m_s"]
         print(f"{f_hz:4g} Hz: {fundamental['cycles']} cycles between the probes "
               f"({fundamental['cycle_resolution']}, margin {fundamental['cycle_margin']:.2f})")
@@ -263,7 +270,11 @@ plots.plot_dispersion(measured.assign(label=measured["harmonic"].map({1: "fundam
 # **Check against the planted answer** (only the stand-in has one), in units of each point's own
 # error bar. With 28 numbers (σ and $v_\varphi$ at 14 frequencies), honest 1σ errors put one of them beyond
 # 3.6 errors in only 1 % of
-# stand-ins: that is the bound asserted.
+# stand-ins: that is the bound asserted. Where the cycle count rests on the speed guess alone (no
+# second estimate from the data confirms it), $v_\varphi$'s error includes the guess's own 5 %: those
+# rows sit at a small fraction of their error. Where even the guess cannot fix the count (9 Hz and
+# up, where 5 % is half a cycle or more), $v_\varphi$ is null with a warning: a closer probe pair, or
+# natural noise in a longer record, would fix it from the data.
 
 # %%
 planted = theory.dispersion(NATURE, measured["frequency_hz"].to_numpy())
@@ -273,7 +284,9 @@ print(pd.DataFrame({"f [Hz]": measured["frequency_hz"], "sigma off [errors]": z_
                     "v_phi off [errors]": z_v.round(2)}).to_string(index=False))
 bound = scipy.stats.norm.isf(0.01 / (2 * 2 * len(measured)))   # 1 % family-wise, two-sided, σ and v_φ
 print(f"bound: {bound:.2f} errors")
-assert np.all(np.abs(z_sigma) < bound) and np.all(np.abs(z_v) < bound), "the chain missed the planted answer"
+resolved = z_v.notna()   # v_phi is null where the guess could not fix the cycle count (say why: warnings)
+print(f"v_phi resolved in {int(resolved.sum())} of {len(z_v)} rows")
+assert np.all(np.abs(z_sigma) < bound) and np.all(np.abs(z_v[resolved]) < bound), "the chain missed the planted answer"
 assert abs(cal.la_m / LA_M - 1) < 3 * cal.la_err_m / LA_M, "the calibration missed the planted L_a"
 
 # %% [markdown]
