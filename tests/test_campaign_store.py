@@ -28,6 +28,10 @@ DOC = {
 }
 
 
+def _parquet():
+    pytest.importorskip("pyarrow", reason="this case names Parquet run files; the CSV store is tested below")
+
+
 def _other():
     doc = json.loads(json.dumps(DOC))
     doc["sweep"]["froude"] = [0.8, 0.9, 1.0, 1.1, 1.2]
@@ -62,6 +66,7 @@ def _frame(res):
 
 
 def test_every_run_file_carries_the_fingerprint_and_its_index(finished):
+    _parquet()
     import pyarrow.parquet as pq
 
     out, _ = finished
@@ -74,6 +79,7 @@ def test_every_run_file_carries_the_fingerprint_and_its_index(finished):
 
 
 def test_foreign_resume_without_campaign_json_is_refused(finished, tmp_path):
+    _parquet()
     out = _copy(finished[0], tmp_path / "o")
     (out / "campaign.json").unlink()
     before = _snapshot(out)
@@ -94,6 +100,7 @@ def test_missing_campaign_json_is_rebuilt_from_matching_runs(finished, tmp_path)
 
 
 def test_stray_run_outside_the_campaign_is_refused(finished, tmp_path):
+    _parquet()
     out = _copy(finished[0], tmp_path / "o")
     (out / "runs" / "run-00044.parquet").rename(out / "runs" / "run-00099.parquet")
     before = _snapshot(out)
@@ -103,6 +110,7 @@ def test_stray_run_outside_the_campaign_is_refused(finished, tmp_path):
 
 
 def test_renamed_run_file_is_refused(finished, tmp_path):
+    _parquet()
     out = _copy(finished[0], tmp_path / "o")
     (out / "runs" / "run-00044.parquet").unlink()
     (out / "runs" / "run-00043.parquet").rename(out / "runs" / "run-00044.parquet")
@@ -119,6 +127,7 @@ def test_unknown_file_in_runs_is_refused(finished, tmp_path):
 
 @pytest.mark.parametrize("damage", ["empty", "truncated"])
 def test_corrupt_run_file_is_named_and_recomputed_once_deleted(finished, tmp_path, damage):
+    _parquet()
     out = _copy(finished[0], tmp_path / "o")
     p = out / "runs" / "run-00007.parquet"
     p.write_bytes(b"" if damage == "empty" else p.read_bytes()[:200])

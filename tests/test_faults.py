@@ -325,6 +325,8 @@ NEEDS_DASK = {k for k in CASES if "scheduler" in k}
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_store_fault(name, done, tmp_path):
+    pytest.importorskip("pyarrow", reason="the store cases name Parquet run files (the CSV store's identity is "
+                        "tested in tests/test_campaign_store.py)")
     case = CASES[name]
     if name in NEEDS_DASK:
         pytest.importorskip("distributed")
@@ -358,8 +360,8 @@ PRECHECK = {
                                                                          r"periods of frequency_hz = 2; record longer"),
     "absurd-duration": (dict(duration=1e9), r"3 probes x 2e\+13 samples \(duration_s = 1e\+09, fs_hz = 20000\) needs "
                                             r"about 3\.06e\+03 TiB of memory, above the limit .*--allow-large"),
-    "absurd-froude": (dict(froude="[0.9, 1e6]"), r"run 2 .*froude=1e\+06.*\[detector\] no detector gain shows a layer"
-                                                 r" of h = .* mm.*lower froude"),
+    "absurd-froude": (dict(froude="[0.9, 1e6]"), r"run 2 .*froude=1e\+06.*\[flow\] froude=1e\+06 is above 10000.*"
+                                                 r"give 0 < F <= 10000"),
 }
 
 

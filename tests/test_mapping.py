@@ -53,7 +53,7 @@ def _volts(fs: float = 1e5, n: int = 100_000, seed: int = 3) -> np.ndarray:
 
 
 def _analyze(capsys, *argv: str) -> dict:
-    assert main(["analyze", *argv, "--json", "--harmonics", "3", "--speed-guess-m-s", "0.8",
+    assert main(["analyze", *argv, "--json", "--harmonics", "3", "--speed-guess-m-s", "0.8±0.02",
                  "--dark-counts", "0.08"]) == 0
     return json.loads(capsys.readouterr().out)
 
