@@ -203,3 +203,17 @@ def test_the_schema_table_drives_reading_writing_and_overrides():
     assert scene_mod.load_scene(base, theta_deg=29.0, froude=1.0).froude == 1.0  # a campaign's base scene
     with pytest.raises(SceneError, match=r"\[flow\] needs theta_deg"):
         scene_mod.load_scene(base, froude=1.0)
+
+
+def test_simulate_never_replaces_an_existing_file_without_force(tmp_path, capsys):
+    scene_toml = tmp_path / "s.toml"
+    scene_toml.write_text(MINIMAL.replace("amplitude_mm = 0.25", "amplitude_mm = 0.001").replace("duration_s = 20.0",
+                                                                                               "duration_s = 1.0"))
+    out = tmp_path / "mine.npz"
+    out.write_bytes(b"a file granchute did not write")
+    assert main(["simulate", str(scene_toml), "-o", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "exists; give --force" in err[0]
+    assert out.read_bytes() == b"a file granchute did not write"
+    assert main(["simulate", str(scene_toml), "-o", str(out), "--force"]) == 0
+    assert out.read_bytes()[:2] == b"PK"  # an npz now

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from granchute.cli._common import Command, finite, print_json, refuse_overwriting_inputs
+from granchute.errors import SceneError
 
 __all__ = ["COMMAND"]
 
@@ -33,6 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--froude", type=finite, help="override [flow] froude")
     p.add_argument("--frequency-hz", type=finite, help="override [forcing] frequency_hz")
     p.add_argument("--seed", type=_seed, help="override [record] seed (an integer >= 0)")
+    p.add_argument("--force", action="store_true", help="replace RECORDING if it exists")
     p.add_argument("--allow-large", action="store_true", help="run a scene whose estimated memory or time "
                    "exceeds the limits (refused otherwise)")
     p.add_argument("--json", action="store_true", help="print the plan summary as JSON on stdout")
@@ -45,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
     from granchute.scene._cost import check_cost
 
     refuse_overwriting_inputs(args.output, [args.scene], "-o")
+    if Path(args.output).exists() and not args.force:
+        raise SceneError(f"{args.output} exists; give --force to replace it, or another -o")
     sc = scene.load_scene(args.scene)
     overrides = {k: getattr(args, k) for k in _OVERRIDES if getattr(args, k) is not None}
     if overrides:
