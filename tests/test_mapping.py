@@ -578,3 +578,30 @@ def test_small_csv_read_whole_gives_the_streamed_samples_and_header(tmp_path, mo
     for key in ("n_probes", "n_samples", "dtype", "fs_hz", "t0_s"):
         assert getattr(h_whole, key) == getattr(h_stream, key), key
     np.testing.assert_array_equal(h_whole.probe_x_m, h_stream.probe_x_m)
+
+
+@pytest.mark.parametrize("fmt", ["mat", "h5"])
+def test_channels_beside_variable_pick_probes_of_the_matrix(tmp_path, fmt):
+    """--channels with --variable selects 0-based probes of the matrix, in the order given; an index
+    outside it is a one-line error naming it (before, --channels was ignored beside --variable)."""
+    rng = np.random.default_rng(5)
+    data = np.column_stack([np.full(3000, v) for v in (1.0, 2.0, 3.0)]) + 0.01 * rng.standard_normal((3000, 3))
+    path = tmp_path / f"m.{fmt}"
+    if fmt == "mat":
+        import scipy.io
+
+        scipy.io.savemat(path, {"data": data, "Fs": 1e5})
+    else:
+        h5py = pytest.importorskip("h5py")
+        with h5py.File(path, "w") as f:
+            f["data"] = data.T
+            f["data"].attrs["sample_rate"] = 1e5
+    m = InputMapping(variable="data", channels=("2", "0"), probe_x_m=(0.1, 0.5))
+    rec = read_mapped(path, m)
+    np.testing.assert_array_equal(rec.intensity, data.T[[2, 0]])
+    from granchute.recording import open_mapped
+
+    _hdr, blocks = open_mapped(path, m, chunk_samples=700)
+    np.testing.assert_array_equal(np.concatenate([b for _, b in blocks], axis=1), data.T[[2, 0]])
+    with pytest.raises(RecordingError, match=r"--channels '3': beside --variable data, .*0 to 2"):
+        read_mapped(path, InputMapping(variable="data", channels=("3",), probe_x_m=(0.1,)))

@@ -271,7 +271,11 @@ def h5_layout(path: Path, src: str, sel: Selection, *, matlab: bool = False) -> 
             probes_on_axis1 = _orient(ds.shape, key.lstrip("/") if matlab else key, src, matlab_dims=dims)
             n_samples, n_probes = (ds.shape if probes_on_axis1 else ds.shape[::-1])
             keys, dtype = [key], ds.dtype
+            picked = _column_indices(sel.channels, int(n_probes), sel.variable, src)
+            if picked is not None:
+                n_probes = len(picked)
         else:
+            picked = None
             keys = [find(c) for c in sel.channels or ()]
             dsets = [f[k] for k in keys]
             for k, d in zip(keys, dsets, strict=True):
@@ -298,7 +302,8 @@ def h5_layout(path: Path, src: str, sel: Selection, *, matlab: bool = False) -> 
         if sel.variable is not None:
             ds = f[keys[0]]
             raw = ds[a:b, :] if probes_on_axis1 else ds[:, a:b]
-            return np.ascontiguousarray(raw.T if probes_on_axis1 else raw)
+            rows = raw.T if probes_on_axis1 else raw
+            return np.ascontiguousarray(rows if picked is None else rows[picked])
         return np.stack([_slice_1d(f[k], a, b) for k in keys])
 
     def read() -> NDArray[Any]:
@@ -311,6 +316,23 @@ def h5_layout(path: Path, src: str, sel: Selection, *, matlab: bool = False) -> 
                 yield block(f, a, min(a + m, n_samples))
 
     return Layout(meta, int(n_probes), int(n_samples), np.dtype(dtype), read, chunks, tuple(keys))
+
+
+def _column_indices(channels: tuple[str, ...] | None, n_probes: int, variable: str, src: str) -> list[int] | None:
+    """``--channels`` beside ``--variable``: 0-based indices along the matrix's probe axis (None: all)."""
+    if channels is None:
+        return None
+    out = []
+    for c in channels:
+        try:
+            i = int(str(c).strip())
+        except ValueError:
+            i = -1
+        if not 0 <= i < n_probes:
+            raise RecordingError(f"{src}: --channels {c!r}: beside --variable {variable}, --channels takes 0-based "
+                                 f"probe indices of that matrix (0 to {n_probes - 1}); give e.g. --channels 0,1")
+        out.append(i)
+    return out
 
 
 def _slice_1d(ds: Any, a: int, b: int) -> NDArray[Any]:
@@ -356,6 +378,10 @@ def mat_layout(path: Path, src: str, sel: Selection) -> Layout:
         inten = np.ascontiguousarray(arr.T if on_axis1 else arr)
         meta.pop(sel.variable, None)
         names: tuple[str, ...] = (sel.variable,)
+        wanted = _column_indices(sel.channels, inten.shape[0], sel.variable, src)
+        if wanted is not None:
+            inten = np.ascontiguousarray(inten[wanted])
+            names = tuple(f"{sel.variable}[{i}]" for i in wanted)
     else:
         missing = [c for c in sel.channels or () if c not in variables]
         if missing:
