@@ -605,3 +605,15 @@ def test_channels_beside_variable_pick_probes_of_the_matrix(tmp_path, fmt):
     np.testing.assert_array_equal(np.concatenate([b for _, b in blocks], axis=1), data.T[[2, 0]])
     with pytest.raises(RecordingError, match=r"--channels '3': beside --variable data, .*0 to 2"):
         read_mapped(path, InputMapping(variable="data", channels=("3",), probe_x_m=(0.1,)))
+
+
+@pytest.mark.parametrize("fs", [0.0, -5.0, float("nan"), "abc"])
+def test_an_unusable_sampling_rate_is_named(tmp_path, fs):
+    """A file whose Fs is not a positive finite number is told so, not 'no fs_hz in the file'."""
+    import scipy.io
+
+    path = tmp_path / "m.mat"
+    scipy.io.savemat(path, {"data": np.full((500, 2), 2.0), "Fs": fs})
+    with pytest.raises(RecordingError, match=r"the file's Fs = .* is not a positive finite sampling rate.*--fs-hz"):
+        read_mapped(path, InputMapping(variable="data", probe_x_m=(0.1, 0.5)))
+    assert read_mapped(path, InputMapping(variable="data", probe_x_m=(0.1, 0.5), fs_hz=1e4)).fs_hz == 1e4

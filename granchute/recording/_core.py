@@ -46,6 +46,14 @@ def rate_from_period(period: float) -> float:
     return float(f"{fs:.9g}") if math.isfinite(fs) else fs
 
 
+def _short(v: Any) -> str:
+    """A metadata value as a message shows it (arrays by their first values)."""
+    a = np.asarray(v)
+    if a.ndim == 0:
+        return repr(a.item())
+    return f"{a.ravel()[:3].tolist()}{'...' if a.size > 3 else ''} (shape {a.shape})"
+
+
 def sampling_rate_from(meta: Mapping[str, Any]) -> float | None:
     """The sampling rate [Hz] a file's metadata give, or None.
 
@@ -469,10 +477,13 @@ def recording_from_arrays(data: Mapping[str, Any], src: str, overrides: Mapping[
     data = dict(data)
     overrides = dict(overrides)
     defaults = dict(overrides.pop("defaults", None) or {})
+    unusable_rates = []
     if data.get("fs_hz") is None:
         fs = sampling_rate_from(data)
         if fs is not None:
             data["fs_hz"] = fs
+        else:
+            unusable_rates = [f"{n} = {_short(data[n])}" for n in (*FS_NAMES, *PERIOD_NAMES) if n in data]
     if "intensity" not in data:
         raise RecordingError(f"{src}: no 'intensity' array (expected shape (n_probes, n_samples))")
     kwargs: dict[str, Any] = {"intensity": data.pop("intensity"), "source": src}
@@ -511,6 +522,9 @@ def recording_from_arrays(data: Mapping[str, Any], src: str, overrides: Mapping[
         if v is not None and kwargs.get(key) is None:
             kwargs[key] = v
     if kwargs.get("fs_hz") is None:
+        if unusable_rates:
+            raise RecordingError(f"{src}: the file's {', '.join(unusable_rates)} is not a positive finite sampling "
+                                 f"rate (or period); give the sampling rate with --fs-hz")
         raise RecordingError(f"{src}: no fs_hz in the file; give the sampling rate with --fs-hz")
     if kwargs.get("probe_x_m") is None:
         raise RecordingError(f"{src}: no probe_x_m in the file; give the probe positions with --probe-x-m")
