@@ -391,7 +391,7 @@ case("analyze-csv-unknown-time-column", 1, "nothere")(_flagged("--time-column", 
 
 # ------------------------------------------------------------------ convert
 case("convert-unknown-output-format", 1, ".xyz")(lambda d: ["convert", _good(d, "npz").name, "out.xyz"])
-case("convert-onto-its-input", 1, "run.npz")(lambda d: ["convert", _good(d, "npz").name, "run.npz", "--force"])
+case("convert-onto-its-input", 2, "run.npz")(lambda d: ["convert", _good(d, "npz").name, "run.npz", "--force"])
 
 
 @case("convert-existing-output-without-force", 1, "--force")

@@ -282,7 +282,8 @@ def test_convert_then_analyze_equals_analyze(tmp_path, volts, capsys, case):
     assert main(["convert", str(src), str(target), *flags]) == 1  # no overwrite without --force
     assert "exists; give --force" in capsys.readouterr().err
     assert main(["convert", str(src), str(target), "--force", *flags]) == 0
-    assert main(["convert", str(src), str(src), "--force", *flags]) == 1
+    assert main(["convert", str(src), str(src), "--force", *flags]) == 2  # an input, --force or not: usage
+    assert "granchute never overwrites an input" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ what cannot be mapped

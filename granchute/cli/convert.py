@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from granchute.cli._common import Command, add_input_arguments, input_mapping
+from granchute.cli._common import Command, add_input_arguments, input_mapping, refuse_overwriting_inputs
 
 __all__ = ["COMMAND", "add_arguments", "run"]
 
@@ -35,8 +35,7 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in FORMATS:
         raise RecordingError(f"{out}: unknown output format {out.suffix!r}; give OUT one of the extensions "
                              f"{sorted(FORMATS)}")
-    if src.exists() and out.exists() and out.resolve() == src.resolve():
-        raise RecordingError(f"{out} is the input file; give OUT another name")
+    refuse_overwriting_inputs(out, [src, *(x for x in (getattr(args, "dark_file", None),) if x)], "OUT")
     if out.exists() and not args.force:
         raise RecordingError(f"{out} exists; give --force to replace it, or another OUT")
     flags, profile = input_mapping(args)
