@@ -268,3 +268,17 @@ def test_calibration_from_recordings(tmp_path):
     three = static_layer(tmp_path / "three.npz", 4e-3, rng, i0=(2.0, 1.9, 1.7))
     with pytest.raises(CalibrationError, match="different probe counts"):
         calibrate_from_recordings([*paths[:3], three], [*h[:3], 4e-3], dark=0.05)
+
+
+def test_mean_thickness_refuses_light_in_another_unit_than_the_calibration():
+    """Light that no layer can give against I0 (a recording in counts against a calibration in volts,
+    or another gain) is one error naming both numbers, not a thickness of -25 mm."""
+    from granchute.calibration import CalibrationError, CalibrationSet, ProbeCalibration
+
+    p = ProbeCalibration(i0=3.0, i0_err=0.01, la_m=3.7e-3, la_err_m=2e-5, chi2=1.0, dof=3,
+                         cov=((1e-4, 0.0), (0.0, 4e-10)))
+    cal = CalibrationSet.from_probes([p], unit="V")
+    h, err = cal.mean_thickness_m(0, 3.0 * np.exp(-3.0e-3 / 3.7e-3), 0.001)
+    assert h == pytest.approx(3.0e-3, rel=1e-9) and 0 < err < 1e-4
+    with pytest.raises(CalibrationError, match=r"mean light 9000 against the calibration's I0 = 3 V .*different units"):
+        cal.mean_thickness_m(0, 9000.0, 1.0)

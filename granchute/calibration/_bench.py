@@ -145,6 +145,13 @@ class CalibrationSet:
             raise CalibrationError(f"probe {probe}: mean light {mean_intensity:g} is not positive after the dark "
                                    f"subtraction; check --dark-counts")
         p = self.probes[probe]
+        ratio = mean_intensity / p.i0
+        if not LIGHT_RATIO_RANGE[0] < ratio < LIGHT_RATIO_RANGE[1]:
+            raise CalibrationError(
+                f"probe {probe}: mean light {mean_intensity:g} against the calibration's I0 = {p.i0:g} "
+                f"{self.unit or '(its unit)'} gives h = {-p.la_m * math.log(ratio) * 1e3:.3g} mm, not a layer "
+                f"thickness: the recording and the calibration are probably in different units (counts, volts) "
+                f"or gains, or the dark level differs; calibrate in the recording's unit and gain")
         h = p.la_m * math.log(p.i0 / mean_intensity)
         jac = np.array([p.la_m / p.i0, h / p.la_m])  # dh / d(I0, L_a)
         var = float(jac @ np.asarray(p.cov) @ jac) + (p.la_m * mean_intensity_err / mean_intensity) ** 2
@@ -152,6 +159,11 @@ class CalibrationSet:
 
 
 _PROBE_KEYS = ("i0", "i0_err", "la_m", "la_err_m")
+
+LIGHT_RATIO_RANGE = (math.exp(-30.0), 1.5)
+"""Mean light over I0 that a layer can give: from 30 attenuation lengths (far below any detector's
+range) to 1.5 (a layer never passes more light than none; the margin covers I0's error and lamp
+drift). Outside it the light and the calibration do not share a unit or a gain."""
 
 
 def _number(doc: Mapping[str, Any], key: str, where: str, *, positive: bool = True) -> float:

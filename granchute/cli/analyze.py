@@ -129,7 +129,10 @@ def _probes_with_thickness(cal: CalibrationSet | None, flags: InputMapping,
             raise CalibrationError(f"the calibration calibrates {cal.n_probes} probes but {t.recording} has "
                                    f"{len(entries)}; use the calibration of this bench, or select its probes "
                                    f"with --channels")
-        mean, err, _ = mean_light_of_file(str(t.recording), flags=flags, profile=profile)
+        mean, err, unit = mean_light_of_file(str(t.recording), flags=flags, profile=profile)
+        if unit is not None and cal.unit is not None and unit.lower() != cal.unit.lower():
+            raise CalibrationError(f"{t.recording} holds {unit} but the calibration is in {cal.unit}; calibrate "
+                                   f"with recordings in the unit of the runs (or convert them)")
         for p, entry in enumerate(entries):
             entry["mean_thickness_m"], entry["mean_thickness_err_m"] = cal.mean_thickness_m(p, mean[p], err[p])
         return entries
