@@ -116,8 +116,55 @@ def estimate_forcing_hz(
     f0, err = _refine(z, w, fs_d, coarse, K=K, iterations=iterations)
     if not abs(f0 - coarse) < 0.5 / duration:
         f0, err = coarse, 0.1 / duration  # the fit left the line: keep the spectral estimate
+    else:  # the fit's error assumes white residuals; the phase wander of the record bounds it from below
+        err = max(err, _phase_wander_err(z, w, fs_d, f0, K=K))
     return ForcingEstimate(frequency_hz=float(f0), frequency_err_hz=float(err), coarse_hz=float(coarse),
                            harmonic_orders=tuple(orders), harmonics_fitted=K)
+
+
+def _phase_wander_err(z: NDArray[np.float64], w: NDArray[np.float64], fs_d: float, f0: float, *, K: int,
+                      n_segments: int = 12) -> float:
+    """The 1σ error of f0 [Hz] from the scatter of the strongest harmonic's phase over the record.
+
+    The record is cut into ``n_segments`` segments (each at least 2 cycles of f0); in each, every
+    probe's phase of harmonic k at f0 is fitted with a local offset and slope. The probes' phase
+    deviations, averaged with weights A², are regressed on time: a frequency error is a slope, and
+    the slope's standard error from the scatter holds what the white-noise model of the fit leaves
+    out: slow, coloured natural noise that the probes share. 0 when the record has too few cycles.
+    """
+    P, nb = z.shape
+    n_seg = min(n_segments, int(nb / fs_d * f0 / 2.0))
+    if n_seg < 4:
+        return 0.0
+    L = nb // n_seg
+    t_all = np.arange(n_seg * L) / fs_d
+    best_k, best_power, best_phases = 0, np.zeros(P), np.zeros((P, n_seg))
+    for k in range(1, min(K, 3) + 1):
+        phases = np.empty((P, n_seg))
+        power = np.zeros(P)
+        for j in range(n_seg):
+            sl = slice(j * L, (j + 1) * L)
+            t = t_all[sl]
+            X = np.column_stack([np.ones(L), t - t.mean(), np.cos(2 * np.pi * k * f0 * t),
+                                 np.sin(2 * np.pi * k * f0 * t)])
+            for p in range(P):
+                sw = np.sqrt(w[p, sl])
+                coef = np.linalg.lstsq(X * sw[:, None], z[p, sl] * sw, rcond=None)[0]
+                phases[p, j] = math.atan2(coef[3], coef[2])
+                power[p] += coef[2] ** 2 + coef[3] ** 2
+        if power.sum() > best_power.sum():
+            best_k, best_power, best_phases = k, power, phases
+    if best_k == 0:
+        return 0.0
+    dev = np.unwrap(best_phases - best_phases[:, :1], axis=1)
+    dev -= dev.mean(axis=1, keepdims=True)
+    d = (best_power[:, None] * dev).sum(axis=0) / best_power.sum()
+    tc = (np.arange(n_seg) + 0.5) * L / fs_d
+    tc -= tc.mean()
+    slope = float(tc @ d / (tc @ tc))
+    res = d - slope * tc
+    se = math.sqrt(float(res @ res) / (n_seg - 2) / float(tc @ tc))
+    return se / (2.0 * math.pi * best_k)
 
 
 def _block_means(y: NDArray[Any], m: NDArray[np.bool_] | None,
