@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from granchute._numerics import wrap_phase
+from granchute.dispersion._delay_fit import DelayFit, fit_phase_delay
 from granchute.dispersion._strategies import (
     CYCLE_STRATEGIES,
     DEFAULT_SPEED_GUESS_REL_ERR,
@@ -84,6 +85,7 @@ class _BroadbandPhases:
         self._freqs, self._exclude = frequency_hz, exclude_hz
         self._cache: dict[int, CrossPhase | None] = {}
         self._halves: dict[int, tuple[CrossPhase, CrossPhase]] = {}
+        self._fits: dict[int, tuple[list[DelayFit | None], ...] | None] = {}
 
     def __call__(self, p: int) -> CrossPhase | None:
         if self._dh is None:
@@ -99,6 +101,39 @@ class _BroadbandPhases:
         if p not in self._halves:
             self._halves[p] = (self._compute(p, 0), self._compute(p, 1))
         return self._halves[p]
+
+    def fits(self, p: int) -> tuple[list[DelayFit | None], ...] | None:
+        """Fitted phase delays at every harmonic on the whole record and on each half (:func:`fit_phase_delay`)."""
+        cp = self(p)
+        if cp is None or not cp.delay_s > 0:
+            return None
+        if p not in self._fits:
+            y, fs, m = self._series()
+            a, b = y[self._ref].astype(np.float64), y[p].astype(np.float64)
+            if m is not None:
+                bad = m[self._ref] | m[p]
+                a, b = np.where(bad, 0.0, a), np.where(bad, 0.0, b)
+            n = a.size // 2
+            kw = {"delay_s": cp.delay_s, "f0_hz": float(self._freqs[0]), "targets_hz": self._freqs,
+                  "lines_hz": np.asarray(self._lines(), dtype=np.float64)}
+            self._fits[p] = tuple(fit_phase_delay(a[c], b[c], fs, **kw)  # type: ignore[arg-type]
+                                  for c in (slice(None), slice(0, n), slice(n, 2 * n)))
+        return self._fits[p]
+
+    def _series(self) -> tuple[NDArray[np.float64], float, NDArray[np.bool_] | None]:
+        dh = self._dh
+        if isinstance(dh, DeltaH):
+            return np.asarray(dh.dh, dtype=np.float64), dh.fs_hz, dh.mask
+        if self._fs_hz is None:
+            raise RecordingError("fs_hz is needed with an array dh for the broadband method")
+        return np.atleast_2d(np.asarray(dh, dtype=np.float64)), self._fs_hz, None
+
+    def _lines(self) -> list[float]:
+        fmax = float(self._freqs[-1])
+        lines = [*self._freqs.tolist(), *self._exclude]
+        for mains in MAINS_HZ:
+            lines += [mains * j for j in range(1, int(fmax / mains) + 2)]
+        return lines
 
     def _compute(self, p: int, half: int | None = None) -> CrossPhase:
         dh, ref, freqs = self._dh, self._ref, self._freqs
@@ -364,7 +399,8 @@ def resolve_cycles(
                 wrapped_rad=float(wrapped[p]), phase_err_rad=perr[:, k], resolved_rad=resolved,
                 margin_min=margin_min, dispersion_tolerance=dispersion_tolerance,
                 speed_guess_m_s=speed_guess_m_s, speed_guess_rel_err=rel, close_pair_premise=premise,
-                cross_phase=partial(broadband, p), cross_phase_halves=partial(broadband.halves, p))
+                cross_phase=partial(broadband, p), cross_phase_halves=partial(broadband.halves, p),
+                phase_delay_fits=partial(broadband.fits, p))
             finite = bool(np.all(np.isfinite(wrapped)))
             ok_n = _baselines(k, p, order, x, wrapped=wrapped, perr=perr[:, k]) if finite else None
             chosen, base, g = judge_.decide(ctx, ok_n)

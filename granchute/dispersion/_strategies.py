@@ -8,8 +8,10 @@ when no other estimate contradicts it:
 
 1. :func:`spatial_progressive` (``"progressive"``, data): a prediction from the wavenumber of the
    probes already resolved at this harmonic, closer to the reference, uncertain by 3σ of κ Δx.
-2. :func:`broadband_cross_phase` (``"broadband"``, data): the cross-spectral phase of broadband
-   content (natural noise, transients) integrated up from f = 0
+2. :func:`broadband_cross_phase` (``"broadband"``, data): the phase delay of broadband content
+   (natural noise, transients) from a through-the-origin fit of its per-bin cross-spectral phase
+   with a smooth delay τ(f) (:func:`granchute.dispersion._delay_fit.fit_phase_delay`) when that fit
+   follows the data, else the cross-spectral phase integrated up from f = 0
    (:func:`granchute.signal.cross_spectral_phase`) — the phase delay, not the group delay that a
    cross-correlation gives (the two differ by 2–8 % at 1–3 Hz, a wrong cycle at 40 cycles). Judged by
    the coherence of its phase increments, not by the height of a correlation peak: each window's
@@ -46,6 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:  # pragma: no cover
+    from granchute.dispersion._delay_fit import DelayFit
     from granchute.signal import CrossPhase
 
 __all__ = [
@@ -129,6 +132,18 @@ def _no_halves() -> tuple[CrossPhase, CrossPhase] | None:
     return None
 
 
+def _no_fits() -> tuple[list[DelayFit | None], ...] | None:
+    return None
+
+
+MIN_FIT_QUALITY = 0.7
+"""Mean cos of the phase-delay fit's residuals below which the fit is not used (a wrong peak, or
+content that does not propagate coherently: lamp drift, detector noise)."""
+
+MAX_FIT_MISFIT_RAD = 0.5
+"""Largest phase [rad] of the fit's residuals averaged over neighbouring bins: beyond it the smooth
+delay model does not follow the data (strong dispersion at low frequency) and may slip a cycle."""
+
 MIN_SIGNIFICANCE = 5.0
 """Correlation peak [RMS] below which broadband content is taken as not propagating: the largest
 of many noise values is about 5 (a smeared but real peak of dispersing noise stays above)."""
@@ -171,6 +186,9 @@ class CycleContext:
         (:class:`granchute.signal.CrossPhase`), or None without broadband data; computed on demand.
     cross_phase_halves : callable
         The same on each half of the record, or None; the broadband count must hold on both.
+    phase_delay_fits : callable
+        The fitted phase delays (:func:`granchute.dispersion._delay_fit.fit_phase_delay`) at every
+        harmonic on the whole record and on each half, or None.
     """
 
     harmonic_index: int
@@ -188,6 +206,7 @@ class CycleContext:
     close_pair_premise: bool = False
     cross_phase: Callable[[], CrossPhase | None] = _no_cross_phase
     cross_phase_halves: Callable[[], tuple[CrossPhase, CrossPhase] | None] = _no_halves
+    phase_delay_fits: Callable[[], tuple[list[DelayFit | None], ...] | None] = _no_fits
 
     @property
     def reference(self) -> int:
@@ -346,37 +365,63 @@ def broadband_uncertainty_cycles(cp: CrossPhase, f_hz: float, smooth_bins: int =
 
 
 def broadband_estimate(ctx: CycleContext) -> Estimate | None:
-    """θ(f) of the broadband cross-spectral phase and its uncertainty, when the content moves downstream.
+    """θ(f) of the broadband content and its uncertainty, when the content moves downstream.
 
-    None without broadband data, when no window up to the frequency is coherent, when the
-    correlation peak is below :data:`MIN_SIGNIFICANCE` or the content has no delay beyond its
+    The fitted phase delay (:func:`_fitted`) when its fit is good, else θ(f) of the integrated
+    cross-spectral phase. None without broadband data, when the content has no delay beyond its
     own uncertainty (θ/2π ≤ u; common-mode lamp noise is coherent between the probes but does not
     travel, and would give a zero cycle count), when the phase delay θ/2πf and the correlation
     delay differ by more than 2x (the group and phase velocities of a granular wave differ by
     20 % at most, Forterre & Pouliquen 2003, fig. 8), or when either half of the record gives
-    another count beyond its own uncertainty (a slip of the integration).
+    another count beyond its own uncertainty (a slip of the integration, a wrong fit). The
+    integrated phase is also refused when the correlation peak is below :data:`MIN_SIGNIFICANCE`.
     """
     cp = ctx.cross_phase()
-    if cp is None or not getattr(cp, "delay_s", 0.0) > 0 or getattr(cp, "significance", np.inf) < MIN_SIGNIFICANCE:
+    if cp is None or not getattr(cp, "delay_s", 0.0) > 0:
         return None
-    est = _theta(cp, ctx.frequency_hz)
+    fitted = _fitted(ctx)
+    est: tuple[float, float] | None
+    if fitted is not None:
+        est, halves_est = fitted
+    elif getattr(cp, "significance", np.inf) < MIN_SIGNIFICANCE:
+        return None
+    else:
+        est = _theta(cp, ctx.frequency_hz)
+        halves = ctx.cross_phase_halves()
+        halves_est = [] if halves is None else [_theta(h, ctx.frequency_hz) for h in halves]
     if est is None or not est[0] / TWO_PI > max(est[1], 0.05):
         return None  # no delay beyond 3σ: content common to the probes (lamp), not a wave
     th, u = est
     ratio = th / (TWO_PI * ctx.frequency_hz * cp.delay_s)
     if not 0.5 <= ratio <= 2.0:
         return None  # phase delay and correlation delay of one wave differ by far less than 2x
-    halves = ctx.cross_phase_halves()
-    if halves is not None:
-        n = round((th - ctx.wrapped_rad) / TWO_PI)
-        for half in halves:
-            eh = _theta(half, ctx.frequency_hz)
-            if eh is None:
-                continue
-            nh, raw = cycle_count(eh[0] - ctx.wrapped_rad)
-            if nh != n and raw - eh[1] > 0:
-                return None  # a half of the record excludes the whole record's count: a slip
+    n = round((th - ctx.wrapped_rad) / TWO_PI)
+    for eh in halves_est:
+        if eh is None:
+            continue
+        nh, raw = cycle_count(eh[0] - ctx.wrapped_rad)
+        if nh != n and raw - eh[1] > 0:
+            return None  # a half of the record excludes the whole record's count: a slip
     return Estimate("broadband", "data", th, u + 3 * ctx.stat_err_rad / TWO_PI)
+
+
+def _fitted(ctx: CycleContext) -> tuple[tuple[float, float], list[tuple[float, float] | None]] | None:
+    """((θ, u), [(θ, u) of each half]) of the fitted phase delay at this harmonic, u = 3σ [cycles];
+    None when the whole record's fit is missing, below :data:`MIN_FIT_QUALITY` or beyond
+    :data:`MAX_FIT_MISFIT_RAD` (such halves: None)."""
+    fits = ctx.phase_delay_fits()
+    if fits is None:
+        return None
+    k = ctx.harmonic_index
+
+    def one(fl: list[DelayFit | None]) -> tuple[float, float] | None:
+        d = fl[k] if k < len(fl) else None
+        if d is None or not (d.quality >= MIN_FIT_QUALITY and d.misfit_rad <= MAX_FIT_MISFIT_RAD):
+            return None
+        return d.phase_rad, 3.0 * d.err_rad / TWO_PI
+
+    whole = one(fits[0])
+    return None if whole is None else (whole, [one(f) for f in fits[1:]])
 
 
 def _theta(cp: CrossPhase, f_hz: float) -> tuple[float, float] | None:

@@ -1,0 +1,162 @@
+"""Phase delay of broadband content from a fit of its per-bin cross-spectral phase (docs/cycles.md).
+
+Broadband natural noise travels with the flow: the cross-spectrum S(f) = X_b X_a* of two probes
+turns as arg S = −2π f τ(f), τ(f) = Δx / v_φ(f) the phase delay, with θ(0) = 0 fixed by the
+origin. Summing window-averaged bin-to-bin increments up from the first coherent window and
+carrying that window's increment down to 0 Hz (:func:`granchute.signal.cross_spectral_phase`)
+extrapolates the group delay of the content above the forcing frequency to 0 Hz: at a 60 cm
+spacing that is 0.2–0.4 cycles off at the forcing frequency. Here the per-bin phases themselves
+are fitted, through the origin, with a smooth delay τ(f) = a + b (f − f_c), after aligning the
+downstream record on the upstream one by the bulk delay (so that the overlapping content stays
+coherent); the phase delay at f is 2π f τ(f) and its error comes from the fit's covariance.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from granchute._numerics import weighted_least_squares
+
+__all__ = ["DelayFit", "fit_phase_delay"]
+
+
+class DelayFit(NamedTuple):
+    """Phase delay 2π f τ(f) [rad] at ``frequency_hz`` and its 1σ [rad]; the fit's quality (mean cos of
+    its residuals, 0 … 1) and misfit (largest |phase| of the residuals averaged over neighbouring bins,
+    where they are coherent [rad]: a smooth residual is a delay the model does not follow)."""
+
+    frequency_hz: float
+    phase_rad: float
+    err_rad: float
+    quality: float
+    misfit_rad: float
+
+
+def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, *,
+                       lines_hz: NDArray[np.float64], f_hi: float) -> tuple[NDArray[np.float64],
+                                                                            NDArray[np.complex128]]:
+    """Frequencies and X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a."""
+    n = a.size - lag
+    t = np.arange(n) / fs_hz
+    cols = [np.ones(n), t, t * t]
+    for fl in lines_hz[lines_hz <= f_hi + 2.0]:
+        cols += [np.cos(2 * np.pi * fl * t), np.sin(2 * np.pi * fl * t)]
+    A = np.column_stack(cols)
+    ab = np.stack([a[:n], b[lag:lag + n]], axis=1)
+    r = ab - A @ np.linalg.lstsq(A, ab, rcond=None)[0]
+    w = np.ones(n)
+    q = int(0.05 * n)
+    if q > 0:
+        w[:q] = 0.5 * (1 - np.cos(np.pi * np.arange(q) / q))
+        w[n - q:] = w[:q][::-1]
+    X = np.fft.rfft(r.T * w, axis=1)
+    return np.fft.rfftfreq(n, 1.0 / fs_hz).astype(np.float64), (X[1] * np.conj(X[0])).astype(np.complex128)
+
+
+def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, *, delay_s: float,
+                    f0_hz: float, targets_hz: NDArray[np.float64], lines_hz: NDArray[np.float64],
+                    max_dispersion: float = 0.3) -> list[DelayFit | None]:
+    """Phase delay of b on a at each target frequency from a through-the-origin fit of arg(X_b X_a*).
+
+    Per target f_k the bins from max(2 bins, 0.1 f0) to f_k + 0.75 f0 are used, less the bins
+    within max(2.5 bins, 0.13 f0) of every line of ``lines_hz``. After aligning b by the bulk delay
+    the residual phase −2π f (τ(f) − lag) is fitted with τ(f) = a + b (f − f_c): a grid search
+    (|b| (f_max − f_min) ≤ ``max_dispersion`` a: the phase and group velocities of a granular wave
+    differ by 20 % at most, Forterre & Pouliquen 2003, fig. 8), then Gauss–Newton with the bins
+    weighted by the inverse circular variance of their neighbours' residuals; the covariance is
+    scaled by the Birge ratio when χ²/dof > 1.
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (n,)
+        δh of the upstream and downstream probe [m] (masked samples 0).
+    fs_hz : float
+        Rate [Hz].
+    delay_s : float, keyword-only
+        Bulk delay of b on a [s] (the correlation peak).
+    f0_hz : float, keyword-only
+        Forcing frequency [Hz].
+    targets_hz : ndarray, keyword-only
+        Frequencies of the harmonics [Hz].
+    lines_hz : ndarray, keyword-only
+        Forced and mains lines to leave out [Hz].
+    max_dispersion : float, keyword-only
+        Largest relative change of τ over the fitted band.
+
+    Returns
+    -------
+    list of DelayFit or None
+        One per target; None where too few bins are usable.
+    """
+    lag = max(0, round(delay_s * fs_hz))
+    if not lag < a.size // 2:
+        return [None] * len(targets_hz)
+    f_hi_all = float(np.max(targets_hz)) + 0.75 * f0_hz
+    f, S = _residual_spectrum(a, b, fs_hz, lag, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
+    df = float(f[1] - f[0])
+    keep = f >= max(2 * df, 0.1 * f0_hz)
+    for fl in lines_hz:
+        keep &= np.abs(f - fl) > max(2.5 * df, 0.13 * f0_hz)
+    tau0 = lag / fs_hz
+    return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion)
+            for fk in targets_hz]
+
+
+def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np.bool_], *, fk: float, f_hi: float,
+             tau0: float, max_dispersion: float) -> DelayFit | None:
+    """:func:`fit_phase_delay` at one target: grid search, Gauss–Newton, the phase delay and its 1σ."""
+    idx = np.flatnonzero(keep & (f <= f_hi) & (np.abs(S) > 0))
+    if idx.size < 8:
+        return None
+    ff = f[idx]
+    ph = np.angle(S[idx])     # residual phase −2π f (τ − lag) after the alignment
+    fc = 0.5 * float(ff[0] + ff[-1])
+    span = float(ff[-1] - ff[0])
+    # residual delay d: ph ≈ −2π f (d + s (f − f_c)); grid finer than a quarter cycle at f_hi
+    ds = np.arange(-0.5, 0.5, 0.125 / f_hi)
+    smax = max_dispersion * max(tau0, 0.1 / f_hi) / max(span, 1e-9)
+    best = (-2.0, 0.0, 0.0)
+    for s in np.linspace(-smax, smax, 25):
+        m = np.real(np.exp(1j * (ph[None, :] + 2 * np.pi * ff[None, :] * (ds[:, None] + s * (ff - fc)[None, :]))))
+        score = m.mean(axis=1)
+        i = int(np.argmax(score))
+        if score[i] > best[0]:
+            best = (float(score[i]), float(ds[i]), float(s))
+    lin = _gauss_newton(ff, ph, fc, np.array([best[1], best[2]]), fk)
+    quad = _gauss_newton(ff, ph, fc, np.array([best[1], best[2], 0.0]), fk)
+    # the curvature term's change of the phase delay is the linear model's error (strong dispersion)
+    phase = 2 * np.pi * fk * tau0 + lin[0]
+    err = math.hypot(max(lin[1], quad[1]), lin[0] - quad[0])
+    return DelayFit(float(fk), float(phase), float(err), lin[2], lin[3])
+
+
+def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p0: NDArray[np.float64],
+                  fk: float) -> tuple[float, float, float, float]:
+    """(phase delay beyond the alignment at fk [rad], its 1σ [rad], quality, misfit) of the fit of the residual
+    phase ph ≈ −2π f Σ_j p_j (f − f_c)^j, bins weighted by the inverse circular variance of their
+    neighbours' residuals, the covariance scaled by the Birge ratio when χ²/dof > 1."""
+    p = p0.astype(np.float64).copy()
+    J = -2 * np.pi * ff[:, None] * (ff - fc)[:, None] ** np.arange(p.size)[None, :]
+    half = max(1, min(8, (ff.size - 1) // 4))
+    kern = np.ones(2 * half + 1) / (2 * half + 1)
+    w = np.ones(ff.size)
+    cov = np.zeros((p.size, p.size))
+    for _ in range(5):
+        res = np.angle(np.exp(1j * (ph - J @ p)))
+        R = np.clip(np.abs(np.convolve(np.exp(1j * res), kern, mode="same")), 1e-3, 0.999)
+        w = 1.0 / np.clip(-2.0 * np.log(R), 1e-4, 10.0)
+        fit = weighted_least_squares(J, res, sigma=1.0 / np.sqrt(w), scale="absolute")
+        p += np.asarray(fit.coefficients)
+        cov = np.asarray(fit.covariance)
+    res = np.angle(np.exp(1j * (ph - J @ p)))
+    chi2 = float(np.sum(w * res**2)) / max(ff.size - p.size, 1)
+    g = 2 * np.pi * fk * (fk - fc) ** np.arange(p.size)
+    var = float(g @ cov @ g) * max(chi2, 1.0)
+    z = np.convolve(np.exp(1j * res), kern, mode="same")
+    coherent = np.abs(z) >= 0.5
+    misfit = float(np.max(np.abs(np.angle(z[coherent])))) if coherent.any() else math.pi
+    return float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit
