@@ -74,14 +74,18 @@ def finite_list(text: str) -> list[float]:
     return vals
 
 
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from exc
+
+
 def finite(text: str) -> float:
     """Parse a finite number (argparse type: NaN or inf is a usage error)."""
     import math
 
-    try:
-        v = float(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from exc
+    v = _number(text)
     if not math.isfinite(v):
         raise argparse.ArgumentTypeError(f"{text!r}: give a finite number")
     return v
@@ -91,10 +95,7 @@ def positive(text: str) -> float:
     """Parse a finite number > 0 (argparse type)."""
     import math
 
-    try:
-        v = float(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from exc
+    v = _number(text)
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"{text!r}: give a finite number > 0")
     return v

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING, Any
 
-from granchute.cli._common import Command, UsageError, add_input_arguments, positive, print_json
+from granchute.cli._common import Command, UsageError, add_input_arguments, finite, positive, print_json
 
 if TYPE_CHECKING:  # pragma: no cover - the library is imported when the command runs
     from granchute.planner import Plan
@@ -13,22 +13,10 @@ if TYPE_CHECKING:  # pragma: no cover - the library is imported when the command
 __all__ = ["COMMAND"]
 
 
-def _finite(text: str) -> float:
-    import math
-
-    try:
-        v = float(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from exc
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a finite number")
-    return v
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of ``granchute plan`` (docs/cli.md)."""
     p.add_argument("--material", help="glass-beads (default, or the lab profile's) or sand")
-    p.add_argument("--theta-deg", type=_finite, required=True, help="inclination [deg]")
+    p.add_argument("--theta-deg", type=finite, required=True, help="inclination [deg]")
     p.add_argument("--target-froude-err", type=positive, default=0.01, help="1-sigma precision wanted on F_c")
     p.add_argument("--chute-length-m", type=positive,
                    help="chute length [m] (else the lab profile's chute_length_m, else the paper's 2 m)")

@@ -143,12 +143,9 @@ class SameFlowResult:
 
     def to_frame(self) -> pd.DataFrame:
         """One row per entry (pandas)."""
-        import pandas as pd
+        from granchute.dispersion._table import entries_frame
 
-        rows = self.to_dict()
-        for r in rows:
-            r["probe_indices"] = ",".join(str(i) for i in r["probe_indices"])
-        return pd.DataFrame(rows)
+        return entries_frame(self.to_dict())
 
 
 class _Point(NamedTuple):

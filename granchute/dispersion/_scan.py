@@ -83,12 +83,9 @@ class ScanResult:
 
     def to_frame(self) -> pd.DataFrame:
         """One row per harmonic (pandas)."""
-        import pandas as pd
+        from granchute.dispersion._table import entries_frame
 
-        rows = self.to_dict()
-        for r in rows:
-            r["probe_indices"] = ",".join(str(i) for i in r["probe_indices"])
-        return pd.DataFrame(rows)
+        return entries_frame(self.to_dict())
 
     def probes(self) -> list[dict[str, Any]]:
         """The profile along x: per position, amplitudes normalised by the reference probe and phases referred to it."""

@@ -135,12 +135,7 @@ class DispersionTable:
 
     def to_frame(self) -> pd.DataFrame:
         """One row per entry (pandas)."""
-        import pandas as pd
-
-        rows = self.to_dict()
-        for r in rows:
-            r["probe_indices"] = ",".join(str(i) for i in r["probe_indices"])
-        return pd.DataFrame(rows)
+        return entries_frame(self.to_dict())
 
     def probes_frame(self) -> dict[str, Any]:
         """Keyword arguments of ``plots.plot_amplitude_vs_x``: x_m, amplitude_m (n_probes, K) in metres
@@ -170,3 +165,12 @@ class DispersionTable:
                 d = {"recording": self.recording, **d}
             out.append(d)
         return out
+
+
+def entries_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    """Dispersion entries (``to_dict`` rows) as a DataFrame, ``probe_indices`` written ``0,2``."""
+    import pandas as pd
+
+    for r in rows:
+        r["probe_indices"] = ",".join(str(i) for i in r["probe_indices"])
+    return pd.DataFrame(rows)
