@@ -80,23 +80,31 @@ def _dispersion_at(freqs: np.ndarray, f0_hz: float, sigma: np.ndarray, v_phi: np
 def _propagating_noise(rng: np.random.Generator, t: np.ndarray, x_m: np.ndarray, *, f0_hz: float,
                        sigma: np.ndarray, v_phi: np.ndarray, rms_m: float, band_hz: tuple[float, float]
                        ) -> np.ndarray:
-    """Pink broadband thickness noise made at x = 0 and carried to every probe by the planted dispersion."""
+    """Pink broadband thickness noise made at x = 0 and carried to every probe by the planted dispersion.
+
+    The noise is made on a longer grid that starts well before the record (by twice the slowest
+    delay to the last probe plus 2 s) and only the record's own stretch is kept: the downstream
+    probes see noise that entered the flow before the record began, and no probe's noise wraps
+    round the record (a lab record is never periodic).
+    """
     n = t.size
     out = np.zeros((x_m.size, n))
     if rms_m == 0.0:
         return out
     fs = 1.0 / (t[1] - t[0])
-    freqs = np.fft.rfftfreq(n, 1.0 / fs)
+    pad = int(np.ceil((2.0 * float(np.max(x_m)) / float(np.min(v_phi)) + 2.0) * fs))
+    m = n + pad
+    freqs = np.fft.rfftfreq(m, 1.0 / fs)
     inside = (freqs >= band_hz[0]) & (freqs <= band_hz[1])
     source = np.zeros(freqs.size, complex)
     source[inside] = (rng.standard_normal(inside.sum()) + 1j * rng.standard_normal(inside.sum())) \
         * freqs[inside] ** -0.5
-    scale = rms_m / np.fft.irfft(source, n).std()
+    scale = rms_m / np.fft.irfft(source, m).std()
     sig, vel = _dispersion_at(freqs[inside], f0_hz, sigma, v_phi)
     for p, x in enumerate(x_m):
         spec = np.zeros(freqs.size, complex)
         spec[inside] = source[inside] * np.exp(sig * x - 2j * np.pi * freqs[inside] * x / vel)
-        out[p] = scale * np.fft.irfft(spec, n)
+        out[p] = scale * np.fft.irfft(spec, m)[pad:]
     return out
 
 
