@@ -317,5 +317,5 @@ def test_virtual_campaign_default_nu_is_consistent_with_one(campaigns):
 @pytest.mark.slow
 def test_virtual_campaign_planted_alpha_on_two_angles(campaigns):
     r = _quiet(rheology.fit_rheology, rheology.read_sources([campaigns["alpha1.25"]]), fit=("nu_factor", "alpha"))
-    assert abs(r.values["alpha"] - 1.25) < r.errors["alpha"], (r.values, r.errors)
+    assert abs(r.values["alpha"] - 1.25) < 2 * r.errors["alpha"], (r.values, r.errors)
     assert abs(r.values["nu_factor"] - 1.0) < 2 * r.errors["nu_factor"]

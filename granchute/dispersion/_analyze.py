@@ -75,9 +75,22 @@ def _harmonics_below_nyquist(rec: Recording, dh: DeltaH, f0: float, harmonics: i
     return K
 
 
+FALSE_HARMONIC_RATE = 0.01
+"""Chance that noise alone adds a harmonic when the harmonics are chosen from the data."""
+
+
 def _above_noise(H: Harmonics, src: str, warns: list[str]) -> Harmonics:
-    """The harmonics up to the last one that stands 3σ above the noise at some probe (at least one)."""
-    strong = np.flatnonzero(np.any(H.amplitude >= 3 * H.amplitude_err, axis=0))
+    """The harmonics up to the last one that stands above the noise at some probe (at least one).
+
+    "Above the noise" is a false-alarm level for all the harmonics and probes looked at together:
+    the amplitude of pure noise is Rayleigh distributed, P(|c| > t σ) = exp(−t²/2), so with
+    P probes and K − 1 harmonics beyond the fundamental t = √(2 ln(P (K − 1) / 0.01)) (3.9 for
+    2 probes and 10 harmonics), not 3σ, which one noise amplitude in five records of broadband
+    natural noise passes.
+    """
+    P, K = H.amplitude.shape
+    t = max(3.0, math.sqrt(2.0 * math.log(max(P * (K - 1), 1) / FALSE_HARMONIC_RATE)))
+    strong = np.flatnonzero(np.any(H.amplitude >= t * H.amplitude_err, axis=0))
     K = int(strong[-1]) + 1 if strong.size else 1
     if K == H.harmonic.size:
         return H

@@ -41,6 +41,10 @@ from granchute.signal import CrossPhase, DeltaH, Harmonics, cross_spectral_phase
 __all__ = ["MAINS_HZ", "CycleResolution", "resolve_cycles"]
 
 MAINS_HZ = (50.0, 60.0)
+
+MAX_WAVE_SPEED_M_S = 10.0
+"""Fastest surface wave [m/s] the broadband delay search looks for: the probe spacing over it is the
+shortest delay searched (laboratory chute flows run at well under 5 m/s)."""
 """Mains frequencies whose multiples (lamp flicker) are bridged in broadband cross-spectra."""
 
 
@@ -79,9 +83,9 @@ class CycleResolution:
 class _BroadbandPhases:
     """Cross-spectral phase between the reference and each probe, computed once, on first use."""
 
-    def __init__(self, dh: DeltaH | ArrayLike | None, fs_hz: float | None, reference: int,
-                 frequency_hz: NDArray[np.float64], exclude_hz: Sequence[float]) -> None:
-        self._dh, self._fs_hz, self._ref = dh, fs_hz, reference
+    def __init__(self, dh: DeltaH | ArrayLike | None, fs_hz: float | None, reference: int, *,
+                 frequency_hz: NDArray[np.float64], exclude_hz: Sequence[float], x_m: NDArray[np.float64]) -> None:
+        self._dh, self._fs_hz, self._ref, self._x = dh, fs_hz, reference, x_m
         self._freqs, self._exclude = frequency_hz, exclude_hz
         self._cache: dict[int, CrossPhase | None] = {}
         self._halves: dict[int, tuple[CrossPhase, CrossPhase]] = {}
@@ -155,7 +159,8 @@ class _BroadbandPhases:
             cut = slice(half * n, (half + 1) * n)
             a, b, mm = a[cut], b[cut], None if mm is None else mm[cut]
         return cross_spectral_phase(a, b, fs, exclude_hz=lines, f_max_hz=fmax, mask=mm,
-                                    f_low_hz=0.25 * float(freqs[0]))
+                                    f_low_hz=0.25 * float(freqs[0]),
+                                    min_delay_s=abs(float(self._x[p] - self._x[ref])) / MAX_WAVE_SPEED_M_S)
 
 
 def _close_pair_allowed(close_pair_premise: bool | Literal["auto"], x: NDArray[np.float64],
@@ -385,7 +390,7 @@ def resolve_cycles(
     marg[ref] = np.inf
     resolved = phase.view()
     resolved.flags.writeable = False  # the strategies see the phases fixed so far, read-only
-    broadband = _BroadbandPhases(dh, fs_hz, ref, harmonics.frequency_hz, exclude_hz)
+    broadband = _BroadbandPhases(dh, fs_hz, ref, frequency_hz=harmonics.frequency_hz, exclude_hz=exclude_hz, x_m=x)
     phi, perr = harmonics.phase_rad, harmonics.phase_err_rad
     judge_ = _Resolver(rel)
     unresolved: dict[str, list[str]] = {}

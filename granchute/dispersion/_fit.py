@@ -131,14 +131,19 @@ def _line_fit(x: NDArray[np.float64], y: NDArray[np.float64], e: NDArray[np.floa
               factor: NDArray[np.float64]) -> tuple[float, float, float]:
     """Straight-line fit y = a + s x: (slope, 1σ error, χ²).
 
+    Weighted least squares with errors ``e``. When some pair variance factor f_ij
+    (:func:`pair_error_factor`) differs from 1, the probes' errors are correlated,
+    C_ii = e_i², C_ij = (1 − f_ij)(e_i² + e_j²)/2 (docs/signal.md), and the slope's error is
+    propagated through C (the sandwich (AᵀWA)⁻¹ AᵀW C WA (AᵀWA)⁻¹, C's negative eigenvalues set to 0)
+    rather than fitted with C⁻¹: each f_ij is measured from a few bins next to the harmonic, and a
+    generalised least squares would trust a direction in which the measured C happens to be nearly
+    singular (an error bar 40× smaller than the best pair's, 57σ off, on a record with common lamp
+    noise and no natural noise).
+
     The error is the larger of the propagated one and the scatter error, the weighted fit's error
     times √(χ²/dof) of its residuals (with uneven spacings an error that the harmonics or the
     correlation between probes misjudge shows as scatter about the line). Only with 2 or more
     degrees of freedom (4 probes): one χ² draw would inflate a 3-probe fit's 1σ coverage to ~75 %.
-
-    Weighted least squares with errors ``e``; when some pair variance factor f_ij
-    (:func:`pair_error_factor`) differs from 1, generalised least squares with
-    C_ii = e_i², C_ij = (1 − f_ij)(e_i² + e_j²)/2 (docs/signal.md).
     """
     design = np.column_stack([np.ones_like(x), x])
     fit = weighted_least_squares(design, y, sigma=e)
@@ -149,26 +154,14 @@ def _line_fit(x: NDArray[np.float64], y: NDArray[np.float64], e: NDArray[np.floa
         v = e**2
         C = (1.0 - factor) * (v[:, None] + v[None, :]) / 2.0
         np.fill_diagonal(C, v)
-        slope, err, chi2 = _gls_normal_equations(design, y, C)
+        lam, U = np.linalg.eigh(C)
+        C = (U * np.maximum(lam, 0.0)) @ U.T
+        W = design / v[:, None]                      # W A with W = diag(1/e²)
+        B = np.linalg.solve(design.T @ W, W.T)       # (AᵀWA)⁻¹ AᵀW: the fit's weights
+        err = float(math.sqrt(max(float(B[1] @ C @ B[1]), 0.0)))
+        r = y - design @ np.asarray(fit.coefficients)
+        chi2 = float(r @ np.linalg.pinv(C, rcond=1e-6, hermitian=True) @ r)
     return slope, max(err, scatter), chi2
-
-
-def _gls_normal_equations(design: NDArray[np.float64], y: NDArray[np.float64],
-                          C: NDArray[np.float64]) -> tuple[float, float, float]:
-    """Generalised least squares by the normal equations (Aᵀ C⁻¹ A) β = Aᵀ C⁻¹ y: (slope, 1σ error, χ²).
-
-    The eigenvalues of C are floored at 1e-6 of the largest, as in
-    :func:`granchute._numerics.weighted_least_squares`, whose whitened least-squares solve is more
-    accurate (the normal equations lose up to ~6e-10 of the slope here) but would change the
-    published numbers beyond 1e-12; kept until those are regenerated.
-    """
-    lam, U = np.linalg.eigh(C)
-    lam = np.maximum(lam, 1e-6 * float(np.max(lam)))
-    Ci = (U / lam) @ U.T
-    Fi = np.linalg.inv(design.T @ Ci @ design)
-    beta = Fi @ (design.T @ Ci @ y)
-    r = y - design @ beta
-    return float(beta[1]), float(math.sqrt(Fi[1, 1])), float(r @ Ci @ r)
 
 
 def _fit_entry(d: _ProbeData, k: int, f: float, warns: list[str]) -> DispersionEntry:

@@ -6,6 +6,7 @@ differences (docs/signal.md, "Cross-spectral phase"; docs/cycles.md).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
@@ -81,6 +82,7 @@ def cross_spectral_phase(
     f_low_hz: float | None = None,
     f_max_hz: float | None = None,
     mask: ArrayLike | None = None,
+    min_delay_s: float = 0.0,
 ) -> CrossPhase:
     """Phase of the cross-spectrum X_a X_b* of broadband content, unwrapped robustly from f = 0.
 
@@ -113,6 +115,11 @@ def cross_spectral_phase(
         Highest frequency of interest [Hz] (saves work).
     mask : array_like of bool, optional
         Unusable samples (set to 0 before the transform).
+    min_delay_s : float, keyword-only
+        Shortest delay [s] the bulk-delay search considers, beside the main lobe of a zero-delay
+        peak (1.5 over the band's width), which is always left out: content common to the probes
+        (lamp noise, samples masked in both) is coherent at zero delay and would otherwise win the
+        search over a weaker wave (give the probe spacing over the fastest wave speed).
 
     Returns
     -------
@@ -121,7 +128,7 @@ def cross_spectral_phase(
     a, b = _two_records(dh_a, dh_b, mask)
     band = _band(a.size, fs_hz, exclude_hz=exclude_hz, exclude_halfwidth_hz=exclude_halfwidth_hz,
                  smooth_bins=smooth_bins, f_low_hz=f_low_hz, f_max_hz=f_max_hz)
-    lag, significance = _bulk_delay(a, b, band)
+    lag, significance = _bulk_delay(a, b, band, min_delay_s=min_delay_s)
     # align b on a by that delay, so that what is left to unwrap is a small residual phase
     S, f, good = _cross_spectrum(a[: a.size - lag], b[lag:], band, "tukey")
     bulk = 2 * np.pi * f * lag / fs_hz
@@ -197,19 +204,31 @@ def _cross_spectrum(xa: NDArray[np.float64], xb: NDArray[np.float64], band: _Ban
     return S, f, good
 
 
-def _bulk_delay(a: NDArray[np.float64], b: NDArray[np.float64], band: _Band) -> tuple[int, float]:
+def _bulk_delay(a: NDArray[np.float64], b: NDArray[np.float64], band: _Band, *,
+                min_delay_s: float = 0.0) -> tuple[int, float]:
     """Delay of b on a [samples] from the phase-transform cross-correlation of the broadband content
-    only, and the height of its peak in units of the correlation's RMS."""
-    S0, _, g0 = _cross_spectrum(a, b, band, "hann")
+    only, and the height of its peak in units of the RMS of the correlation searched.
+
+    The search runs on the correlation's odd part r(τ) − r(−τ): content common to the probes (lamp
+    noise, flicker) gives a real cross-spectrum, an even correlation, and drops out of it exactly,
+    however much stronger than the wave it is; a wave travelling from a to b keeps its peak at +τ.
+    Lags inside the main lobe at zero delay (1.5 / band width) and below ``min_delay_s`` are not
+    searched."""
+    S0, f0, g0 = _cross_spectrum(a, b, band, "hann")
     nfull = fast_len(a.size)
     G = np.zeros(nfull // 2 + 1, dtype=np.complex128)
     with np.errstate(invalid="ignore", divide="ignore"):
         G[: S0.size] = np.where(g0, np.conj(S0) / np.abs(S0), 0)
     G = np.nan_to_num(G)
     r = np.fft.irfft(G, nfull)
-    lag = int(np.argmax(r[: nfull // 2]))  # waves travel downstream: b lags a by lag samples
-    r_rms = float(np.sqrt(np.mean(r * r)))
-    return lag, (float(r[lag] / r_rms) if r_rms > 0 else 0.0)
+    half = nfull // 2
+    odd = r[:half] - r[(nfull - np.arange(half)) % nfull]
+    used = f0[g0]
+    width = float(used[-1] - used[0]) if used.size > 1 else band.fs_hz / 2
+    first = min(max(math.ceil(max(1.5 / max(width, 1e-12), min_delay_s) * band.fs_hz), 0), half - 1)
+    lag = first + int(np.argmax(odd[first:]))  # waves travel downstream: b lags a by lag samples
+    rms = float(np.sqrt(np.mean(odd[1:] * odd[1:]))) if half > 1 else 0.0
+    return lag, (float(odd[lag] / rms) if rms > 0 else 0.0)
 
 
 def _integrate_phase(S: NDArray[np.complex128], f: NDArray[np.float64], good: NDArray[np.bool_],
