@@ -207,13 +207,13 @@ def _cross_spectrum(xa: NDArray[np.float64], xb: NDArray[np.float64], band: _Ban
 def _bulk_delay(a: NDArray[np.float64], b: NDArray[np.float64], band: _Band, *,
                 min_delay_s: float = 0.0) -> tuple[int, float]:
     """Delay of b on a [samples] from the phase-transform cross-correlation of the broadband content
-    only, and the height of its peak in units of the RMS of the correlation searched.
+    only, and the height of its peak in units of the correlation's RMS.
 
-    The search runs on the correlation's odd part r(τ) − r(−τ): content common to the probes (lamp
-    noise, flicker) gives a real cross-spectrum, an even correlation, and drops out of it exactly,
-    however much stronger than the wave it is; a wave travelling from a to b keeps its peak at +τ.
     Lags inside the main lobe at zero delay (1.5 / band width) and below ``min_delay_s`` are not
-    searched."""
+    searched: content common to the probes (lamp noise, flicker) is coherent at zero delay and won
+    the search over a wave half as strong. (The correlation's odd part r(τ) − r(−τ), from which
+    the even common-mode peak drops out exactly, was tried: its noise is √2 larger and it found the
+    wave less often, 4 in 6 records against 6 in 6 with lamp noise 1.5x the wave's.)"""
     S0, f0, g0 = _cross_spectrum(a, b, band, "hann")
     nfull = fast_len(a.size)
     G = np.zeros(nfull // 2 + 1, dtype=np.complex128)
@@ -221,14 +221,12 @@ def _bulk_delay(a: NDArray[np.float64], b: NDArray[np.float64], band: _Band, *,
         G[: S0.size] = np.where(g0, np.conj(S0) / np.abs(S0), 0)
     G = np.nan_to_num(G)
     r = np.fft.irfft(G, nfull)
-    half = nfull // 2
-    odd = r[:half] - r[(nfull - np.arange(half)) % nfull]
     used = f0[g0]
     width = float(used[-1] - used[0]) if used.size > 1 else band.fs_hz / 2
-    first = min(max(math.ceil(max(1.5 / max(width, 1e-12), min_delay_s) * band.fs_hz), 0), half - 1)
-    lag = first + int(np.argmax(odd[first:]))  # waves travel downstream: b lags a by lag samples
-    rms = float(np.sqrt(np.mean(odd[1:] * odd[1:]))) if half > 1 else 0.0
-    return lag, (float(odd[lag] / rms) if rms > 0 else 0.0)
+    first = min(max(math.ceil(max(1.5 / max(width, 1e-12), min_delay_s) * band.fs_hz), 0), nfull // 2 - 1)
+    lag = first + int(np.argmax(r[first: nfull // 2]))  # waves travel downstream: b lags a by lag samples
+    r_rms = float(np.sqrt(np.mean(r * r)))
+    return lag, (float(r[lag] / r_rms) if r_rms > 0 else 0.0)
 
 
 def _integrate_phase(S: NDArray[np.complex128], f: NDArray[np.float64], good: NDArray[np.bool_],
