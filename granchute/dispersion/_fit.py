@@ -221,8 +221,8 @@ def dispersion_from_probes(
     err(v_φ)/v_φ = √(δφ1² + δφ2²)/Δφ for independent probe noises (docs/signal.md). When ``dh`` is
     given, noise correlated between probes (broadband natural noise propagating downstream) is
     measured from the residual spectra next to each harmonic and both errors of a pair scale by
-    √f (:func:`pair_error_factor`); the fits are then generalised least squares with the
-    covariance between probes C_ij = (1 − f_ij)(v_i + v_j)/2 that the pairs imply.
+    √f (:func:`pair_error_factor`); the fits' errors are then propagated through the covariance
+    between probes C_ij = (1 − f_ij)(v_i + v_j)/2 that the pairs imply (docs/cycles.md).
 
     Parameters
     ----------
