@@ -1,3 +1,4 @@
+# ruff: noqa: PLR0917
 """An independent reference for the cycle count between two probes, from the broadband natural noise.
 
 Written from the physics alone (no granchute code). The natural thickness noise propagates from
@@ -9,30 +10,41 @@ smooth tau(f) to the per-bin cross-spectral phases of one full-record FFT, by ma
 Method
 ------
 1. Forced lines (and mains lines) are removed by a masked least-squares fit of sinusoids whose
-   complex amplitude is a low-order Legendre polynomial in time (this follows a wandering forcing);
-   their neighbourhoods are left out of the fit.
+   complex amplitude is a low-order Legendre polynomial in time (the degree grows until the line's
+   neighbourhood holds no excess power: this follows a wandering forcing); their neighbourhoods are
+   left out. Unusable (clipped) samples are bridged linearly in the line-free residual.
 2. The common lamp noise is a real (zero-delay) part of X; it is measured where there is no natural
    noise (35 Hz and above), fitted by a power law A f**-alpha and subtracted.
-3. A grid search of tau(f) = a + b f (a from dx/5 to dx/0.05 m/s; b within the group/phase-velocity
-   prior) finds the mode; Newton steps on a piecewise-linear tau(f) (knots at 0, at each harmonic and
-   at the band top) refine it, with weights 2 g / (P0 Pp - g**2) from the smoothed auto-spectra and
-   the smoothed coherent cross-power g. The Fisher information gives the error.
-4. The same search on the even and on the odd bins gives two (nearly) independent estimates; the
-   wrapped phase of the forced line (a lock-in) gives the candidates theta = phi + 2 pi n.
+3. Grid searches (one inverse FFT per slope) of tau(f) = a + b f, a from dx/5 to dx/0.05 s and b
+   within the group/phase-velocity prior, on the lowest band and on the whole band, give a few
+   starts; from each, Fisher-scoring Newton steps fit a piecewise-linear tau(f) (knots at 0, at each
+   harmonic and at the band top), the band widened knot by knot (a continuation), maximising
+   sum_j kappa_j Re(X_j exp(i theta_j)) with kappa = 2 g / (P0 Pp - g**2) (smoothed auto-spectra,
+   smoothed coherent cross-power g, capped by the record overlap 1 - tau/T), plus a prior that the
+   group and phase velocities differ by at most ~25 %. The best solution wins; the Fisher
+   information gives the error.
+4. Cross-checks: the same search on the even and on the odd bins (two nearly independent
+   estimates); the wrapped phase of the forced line (a lock-in) gives the candidates
+   theta = phi + 2 pi n; a profile likelihood ratio of the best candidate against n - 1 and n + 1
+   (theta at the harmonic held there by a penalty, everything else refitted; or any other solution
+   found with that count, whichever is better).
 5. Confident when the error is below pi/4, the estimate lies within 2.5 errors of its nearest
-   candidate, and both sub-estimates snap to the same candidate.
+   candidate, both sub-estimates snap to that candidate, and twice the log-likelihood ratio against
+   either neighbour exceeds ``LR_MIN``.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 from numpy.polynomial import legendre
 
-
 LR_MIN = 25.0
+_MODES = (True,)           # continuation knot by knot (True) and/or the whole band at once (False)
+_BOUNDS = (0.33, 0.2, 1.0)  # f tau'/tau at most +0.33 / -0.2 (v_g / v within 25 %); wall at 1.0 of that
 """Twice the log-likelihood ratio of the count over either neighbour needed to be confident."""
 
 
@@ -127,7 +139,7 @@ def _lamp(freq: np.ndarray, x: np.ndarray, use: np.ndarray) -> tuple[float, floa
         return 0.0, 1.0
     edges = np.geomspace(f[0], f[-1] * 1.0001, 13)
     lf, lr, wt = [], [], []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+    for lo, hi in itertools.pairwise(edges):
         sel = (f >= lo) & (f < hi)
         if sel.sum() < 10:
             continue
@@ -138,7 +150,7 @@ def _lamp(freq: np.ndarray, x: np.ndarray, use: np.ndarray) -> tuple[float, floa
             wt.append(m / s)
     if len(lf) < 3:
         return 0.0, 1.0
-    slope, icpt = np.polyfit(lf, lr, 1, w=wt)
+    slope, _ = np.polyfit(lf, lr, 1, w=wt)
     alpha = float(np.clip(-slope, 0.0, 2.0))
     # refit the amplitude with the exponent fixed
     amp = float(np.exp(np.average(np.array(lr) + alpha * np.array(lf), weights=np.square(wt))))
@@ -210,25 +222,29 @@ def _grid(f: np.ndarray, norm: np.ndarray, dx: float, a_max: float, dur: float,
 
 
 class _Prior:
-    """Prior on the knot-to-knot changes of tau: group and phase velocities within ~25 %, i.e.
-    |f tau'/tau| <~ 0.25 on each segment. In units r of that bound, -log prior is r**2 / (2 * 1.5**2)
-    (a weak smoothness) plus a steep wall (r - 1.3)**2 / (2 * 0.1**2) beyond 1.3 of the bound."""
+    """Prior on the knot-to-knot changes of tau: group and phase velocities within ~25 %
+    (0.75 <= v_g / v <= 1.25), i.e. -0.2 <= f tau'/tau <= 0.33 on each segment. In units r of that
+    bound, -log prior is r**2 / (2 * 1.5**2) (a weak smoothness) plus a steep wall
+    (|r| - 1)**2 / (2 * 0.1**2) beyond it."""
 
     def __init__(self, knots: np.ndarray, tau_ref: float) -> None:
         self.diff = np.diff(np.eye(knots.size), axis=0)
         f_mid = 0.5 * (knots[1:] + knots[:-1])
-        rel = np.where(knots[:-1] > 0, 0.25 * np.diff(knots) / np.maximum(f_mid, 1e-9), 0.25)
-        self.scale = rel * max(tau_ref, 1e-6)
+        rel = np.where(knots[:-1] > 0, np.diff(knots) / np.maximum(f_mid, 1e-9), 1.0)
+        self.up = _BOUNDS[0] * rel * max(tau_ref, 1e-6)
+        self.down = _BOUNDS[1] * rel * max(tau_ref, 1e-6)
 
     def __call__(self, p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """-log prior, its gradient and its (Gauss-Newton) Hessian at ``p``."""
-        r = (self.diff @ p) / self.scale
-        over = np.maximum(np.abs(r) - 1.3, 0.0)
+        d = self.diff @ p
+        scale = np.where(d >= 0, self.up, self.down)
+        r = d / scale
+        over = np.maximum(np.abs(r) - _BOUNDS[2], 0.0)
         value = float(np.sum(r**2 / (2 * 1.5**2) + over**2 / (2 * 0.1**2)))
         d_r = r / 1.5**2 + np.sign(r) * over / 0.1**2
         dd_r = 1.0 / 1.5**2 + (over > 0) / 0.1**2
-        grad = self.diff.T @ (d_r / self.scale)
-        hess = self.diff.T @ np.diag(dd_r / self.scale**2) @ self.diff
+        grad = self.diff.T @ (d_r / scale)
+        hess = self.diff.T @ np.diag(dd_r / scale**2) @ self.diff
         return value, grad, hess
 
 
@@ -279,14 +295,16 @@ def _cap(tau: float, dur: float) -> float:
     return float(np.clip(0.95 * (1.0 - tau / dur), 0.05, 0.95))
 
 
-def _continue(ctx: _Ctx, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Newton on the hat-basis tau(f), the band widened knot by knot from ``p`` (a continuation)."""
+def _continue(ctx: _Ctx, p: np.ndarray, staged: bool = True) -> tuple[np.ndarray, np.ndarray, _Prior]:
+    """Newton on the hat-basis tau(f) from ``p``: the band widened knot by knot (a continuation), or
+    (``staged`` False) on the whole band at once."""
     nk = ctx.knots.size
     tau_ref = float(np.interp(ctx.knots[1], ctx.knots, p))
-    prior = _Prior(ctx.knots, tau_ref)
+    prior = _Prior(ctx.knots, float(np.mean(p)))
     cap = _cap(tau_ref, ctx.dur)
     cov = np.full((nk, nk), np.inf)
-    for s, top in enumerate(ctx.tops):
+    stages = list(enumerate(ctx.tops)) if staged else [(nk, ctx.tops[-1])]
+    for s, top in stages:
         sel = ctx.f <= top
         n_act = min(s + 2, nk)
         tie = np.zeros((nk, n_act))
@@ -314,14 +332,15 @@ def _fit(ctx: _Ctx, dx: float, a_max: float) -> tuple[_Fit, list[_Fit]]:
     starts = _grid(ctx.f[low], norm[low], dx, a_max, ctx.dur) + _grid(ctx.f, norm, dx, a_max, ctx.dur)
     sols = []
     for a0, b0 in starts:
-        p, cov, prior = _continue(ctx, a0 + b0 * ctx.knots)
-        kappa, _ = _kappa(ctx, p, _cap(float(np.interp(ctx.knots[1], ctx.knots, p)), ctx.dur))
-        sols.append(_Fit(p, cov, bool(np.all(np.isfinite(cov))), _q(ctx, p, kappa, prior)))
+        for staged in _MODES:
+            p, cov, prior = _continue(ctx, a0 + b0 * ctx.knots, staged)
+            kappa, _ = _kappa(ctx, p, _cap(float(np.interp(ctx.knots[1], ctx.knots, p)), ctx.dur))
+            sols.append(_Fit(p, cov, bool(np.all(np.isfinite(cov))), _q(ctx, p, kappa, prior)))
     ok = [s for s in sols if s.ok]
     return (max(ok, key=lambda s: s.q) if ok else bad), ok
 
 
-def _profile_lr(ctx: _Ctx, best: _Fit, hk: np.ndarray, shift: int) -> float:
+def _profile_lr(ctx: _Ctx, best: _Fit, hk: np.ndarray, shift: int, others: Sequence[_Fit] = ()) -> float:
     """Log-likelihood ratio of the best solution against the best one whose phase delay at the harmonic
     (row ``hk``) is ``shift`` cycles away, both weighted by the coherence of the best solution."""
     nk = ctx.knots.size
@@ -329,14 +348,16 @@ def _profile_lr(ctx: _Ctx, best: _Fit, hk: np.ndarray, shift: int) -> float:
     f_h = float(hk.sum() / (2 * np.pi))
     start = best.params + shift / max(f_h, 1e-9)
     tau_ref = float(np.interp(ctx.knots[1], ctx.knots, best.params))
-    prior = _Prior(ctx.knots, tau_ref)
+    prior = _Prior(ctx.knots, float(np.mean(best.params)))
     cap = _cap(tau_ref, ctx.dur)
     var = float(hk @ best.cov @ hk)
     alt, _ = _newton(ctx, np.ones(ctx.f.size, bool), np.eye(nk), start, prior, cap,
                      pen=(hk, target, 1e4 / max(var, 1e-12)))
-    # the weights (the data's coherence) are those of the best solution
+    # the weights (the data's coherence) are those of the best solution; the alternative is the
+    # better of the profile fit and any other solution found whose count is the shifted one
     kappa, _ = _kappa(ctx, best.params, cap)
-    return _q(ctx, best.params, kappa, prior) - _q(ctx, alt, kappa, prior)
+    alts = [alt] + [o.params for o in others if abs(float(hk @ o.params) - target) < np.pi]
+    return _q(ctx, best.params, kappa, prior) - max(_q(ctx, a, kappa, prior) for a in alts)
 
 
 def _lockin_phase(y: np.ndarray, valid: np.ndarray, fs: float, f: float) -> float:
@@ -413,7 +434,7 @@ def reference_count(y0: np.ndarray, yp: np.ndarray, fs_hz: float, *, f0_hz: floa
         fk = k * f0_hz
         if min((abs(fk - f) for f in harm), default=np.inf) < 1.0 / dur:
             continue
-        c = int(round(fk / df))
+        c = round(fk / df)
         lo, hi = max(c - int(np.ceil(12.0 / (dur * df))), 0), c + int(np.ceil(12.0 / (dur * df))) + 1
         d = np.abs(freq[lo:hi] - fk)
         inner, outer = d <= 1.5 / dur, (d > 4.0 / dur) & (d <= 12.0 / dur)
@@ -433,12 +454,12 @@ def reference_count(y0: np.ndarray, yp: np.ndarray, fs_hz: float, *, f0_hz: floa
     f_lo = max(0.25, 2.0 / dur)
     f_hi = min(28.0, 1.5 * max(harm) + 1.0)
     use = (freq >= f_lo) & (freq <= f_hi) & ~near
-    half = max(4, int(round(0.75 * dur)))
+    half = max(4, round(0.75 * dur))
     p0s = _smooth(p0, use, half)
     pps = _smooth(pp, use, half)
     knots = np.unique(np.concatenate([[0.0], harm, [f_hi]]))
     ctx = _context(freq, xn, p0s, pps, use, knots, half, dur)
-    full, _ = _fit(ctx, dx_m, 0.8 * dur)
+    full, sols = _fit(ctx, dx_m, 0.8 * dur)
     idx = np.flatnonzero(use)
     subs = []
     for parity in (0, 1):
@@ -461,7 +482,7 @@ def reference_count(y0: np.ndarray, yp: np.ndarray, fs_hz: float, *, f0_hz: floa
         sub_n = [round((float(hk @ s.params) - phi) / (2 * np.pi)) if s.ok else None for s in subs]
         confident = (err < np.pi / 4 and abs(th - snapped) < 2.5 * err and all(m == nn for m in sub_n))
         if confident:
-            lr = min(_profile_lr(ctx, full, hk, s) for s in (-1, 1))
+            lr = min(_profile_lr(ctx, full, hk, s, sols) for s in (-1, 1))
             confident = 2.0 * lr > LR_MIN
         out.append(RefCount(f, th, err, bool(confident), phi, snapped / (2 * np.pi)))
     return out

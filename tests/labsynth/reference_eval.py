@@ -98,7 +98,8 @@ def _fmt(row: dict) -> str:
     def num(v, w=8, d=3):
         return f"{'-':>{w}}" if v is None else f"{v:{w}.{d}f}"
     return (f"{row['case']:<36} {row['p']:>2} {row['k']:>2} {num(row['true'])} {num(row['ref'])} {num(row['err'])}"
-            f" {num(row['sig'])} {num(row['pull'], 7, 2)} {num(row['snap_err'], 7, 2)} {'yes' if row['confident'] else 'no':>4}")
+            f" {num(row['sig'])} {num(row['pull'], 7, 2)} {num(row['snap_err'], 7, 2)}"
+            f" {'yes' if row['confident'] else 'no':>4}")
 
 
 def summarise(rows: list[dict], label: str) -> dict:
