@@ -9,13 +9,12 @@ Asserted over the whole corpus:
 - sigma and v_phi lie within 4 of their reported errors of the planted values;
 - the reported errors are not more than 2x too large: the RMS pull over the corpus is >= 0.5.
 
-The independent reference (:func:`reference_resolves`) is a truth-aware check that the phase
-increments of the natural noise's cross-spectrum determine the count: its own FFT of -ln(I - dark)
-per probe, the cross-spectrum's bin-to-bin phase increments averaged over 33 bins, the lines of the
-forcing and the lamp left out and bridged, summed from 0.3 Hz, where it starts from the planted phase
-delay (the one thing it takes from the truth). It resolves a harmonic when that sum lands within
-0.15 cycles of the planted phase delay on the whole record and on each half of it. It shares no
-code with granchute.
+The independent reference is :func:`tests.labsynth.reference.reference_count`, written from a
+description of the problem without reading granchute's estimator: a piecewise-linear delay τ(f)
+fitted to the cross-spectral phases with the lamp's zero-delay part subtracted, checked on the even
+and odd bins, on both halves of the record and by a likelihood-ratio test against the neighbouring
+counts. An entry counts as resolved by it when it says it is confident; it takes nothing from the
+truth but the forcing frequency where the lab gives it.
 """
 
 from __future__ import annotations
@@ -28,10 +27,8 @@ import pytest
 
 from granchute import dispersion
 from granchute.recording import Recording
+from tests.labsynth import reference_eval
 from tests.labsynth.corpus import CASES, Case, build
-
-REF_TOL_CYCLES = 0.15
-
 
 def _recording(case: Case, rec: dict) -> Recording:
     t = rec["truth"]
@@ -43,58 +40,11 @@ def _recording(case: Case, rec: dict) -> Recording:
                      source=case.name, **kw)
 
 
-def _delay_sum(y0: np.ndarray, yp: np.ndarray, fs: float, f_lines: list[float], *, f_start: float,
-               theta_start: float, f_end: float) -> float:
-    """Phase delay [rad] at f_end from the averaged cross-spectral increments summed from f_start."""
-    n = y0.size
-    tt = np.arange(n) / fs
-    cols = [np.ones(n), tt]
-    for fl in f_lines:
-        if fl < fs / 2:
-            cols += [np.cos(2 * np.pi * fl * tt), np.sin(2 * np.pi * fl * tt)]
-    A = np.column_stack(cols)
-    # the forced lines and a trend taken out by least squares, then no window: neighbouring bins independent
-    Y0 = np.fft.rfft(y0 - A @ np.linalg.lstsq(A, y0, rcond=None)[0])
-    Yp = np.fft.rfft(yp - A @ np.linalg.lstsq(A, yp, rcond=None)[0])
-    f = np.fft.rfftfreq(n, 1 / fs)
-    S = Yp * np.conj(Y0)
-    d = S[1:] * np.conj(S[:-1])
-    d = d / np.maximum(np.abs(d), 1e-300)
-    keep = (f[1:] >= f_start) & (f[1:] <= f_end + 2)
-    for fl in f_lines:
-        keep &= np.abs(f[1:] - fl) > 0.4
-    d = np.where(keep, d, 0)
-    D = np.convolve(d, np.ones(33), mode="same")
-    good = np.flatnonzero(keep & (np.abs(D) > 0))
-    inc = np.interp(np.arange(d.size), good, np.angle(D[good]))  # bridged linearly over left-out bins
-    i0, i1 = int(np.searchsorted(f, f_start)), int(np.searchsorted(f, f_end)) - 1
-    theta = theta_start * f[i0] / f_start - np.sum(inc[i0:i1])  # S = Yp conj(Y0) turns by -k dx
-    return float(theta - inc[i1] * (f_end - f[i1]) / (f[1] - f[0]))  # the last fraction of a bin
-
-
-def reference_resolves(rec: dict, p: int, k: int) -> bool:
-    """Whether the natural noise's cross-spectrum (probe 0 to p) determines harmonic k's count."""
-    t = rec["truth"]
-    if rec.get("natural_noise_m", None) == 0:
-        return False
-    x = rec["probe_x_m"]
-    dx = x[p] - x[0]
-    f0 = t["apparent_f0_hz"]
-    v = t["phase_velocity_m_s"]
-    kk = np.arange(1, v.size + 1)
-    fs = rec["fs_hz"]
-    y = -np.log(np.asarray(rec["intensity"], float) - np.asarray(t["dark"], float)[:, None])
-    lines = [j * f0 for j in range(1, v.size + 2)] + [100.0, 200.0]
-    f_end = (k + 1) * f0
-    truth = t["wavenumber_per_m"][k] * dx
-    start = 0.3
-    theta0 = 2 * np.pi * start * dx / float(np.interp(start, f0 * kk, v))
-    n = y.shape[1]
-    for a, b in ((0, n), (0, n // 2), (n // 2, n)):
-        got = _delay_sum(y[0, a:b], y[p, a:b], fs, lines, f_start=start, theta_start=theta0, f_end=f_end)
-        if abs(got - truth) / (2 * np.pi) > REF_TOL_CYCLES:
-            return False
-    return True
+def _reference(case: Case, rec: dict) -> dict[tuple[int, int], bool]:
+    """{(probe p, harmonic k): whether the independent reference is confident} for the pairs (0, p)."""
+    if case.gen.get("natural_noise_m", 5e-6) == 0:
+        return {}
+    return {(r["p"], r["k"] - 1): bool(r["confident"]) for r in reference_eval.evaluate_case(case, verbose=False)}
 
 
 def _analyse(case: Case):
@@ -112,6 +62,7 @@ def corpus_rows() -> list[dict]:
     rows = []
     for case in CASES:
         rec, tab = _analyse(case)
+        ref = _reference(case, rec)
         t = rec["truth"]
         x = rec["probe_x_m"]
         for e in tab.entries:
@@ -128,7 +79,7 @@ def corpus_rows() -> list[dict]:
             if e.method == "pair" and e.delta_phase_rad is not None:
                 row["wrong"] = abs(e.delta_phase_rad - true_dphi) > math.pi
             if e.method == "pair" and i == 0:
-                row["ref"] = reference_resolves(rec, j, k)
+                row["ref"] = ref.get((j, k), False)
             row["sigma_pull"] = (e.sigma_per_m - row["sigma_true"]) / e.sigma_err_per_m if e.sigma_err_per_m else None
             row["v_pull"] = (e.phase_velocity_m_s - row["v_true"]) / e.phase_velocity_err_m_s if (
                 e.phase_velocity_m_s is not None and e.phase_velocity_err_m_s) else None
@@ -190,7 +141,7 @@ def test_no_wrong_cycle_count_is_reported_as_resolved(rows):
 
 def test_v_phi_is_resolved_wherever_the_reference_resolves_it(rows):
     ref = [r for r in rows if r["ref"]]
-    assert len(ref) >= 3  # the reference is strict (0.15 cycles on both halves): few entries, but the check bites
+    assert len(ref) >= 60
     missed = [(r["case"], r["k"], r["probes"]) for r in ref if r["v"] is None]
     assert missed == []
 

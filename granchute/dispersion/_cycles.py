@@ -114,9 +114,8 @@ class _BroadbandPhases:
         if p not in self._fits:
             y, fs, m = self._series()
             a, b = y[self._ref].astype(np.float64), y[p].astype(np.float64)
-            if m is not None:
-                bad = m[self._ref] | m[p]
-                a, b = np.where(bad, 0.0, a), np.where(bad, 0.0, b)
+            if m is not None:  # each record's masked samples bridged linearly (zeros would add common content)
+                a, b = _bridged(a, m[self._ref]), _bridged(b, m[p])
             n = a.size // 2
             kw = {"delay_s": cp.delay_s, "f0_hz": float(self._freqs[0]), "targets_hz": self._freqs,
                   "lines_hz": np.asarray(self._lines(), dtype=np.float64)}
@@ -152,15 +151,25 @@ class _BroadbandPhases:
         lines = [*freqs.tolist(), *self._exclude]
         for mains in MAINS_HZ:
             lines += [mains * j for j in range(1, int(fmax / mains) + 2)]
-        mm = None if m is None else (m[ref] | m[p])
-        a, b = y[ref], y[p]
+        a, b = np.asarray(y[ref], dtype=np.float64), np.asarray(y[p], dtype=np.float64)
+        if m is not None:  # masked samples bridged linearly in each record (zeros in both are common content)
+            a, b = _bridged(a, m[ref]), _bridged(b, m[p])
         if half is not None:
             n = a.size // 2
             cut = slice(half * n, (half + 1) * n)
-            a, b, mm = a[cut], b[cut], None if mm is None else mm[cut]
-        return cross_spectral_phase(a, b, fs, exclude_hz=lines, f_max_hz=fmax, mask=mm,
+            a, b = a[cut], b[cut]
+        return cross_spectral_phase(a, b, fs, exclude_hz=lines, f_max_hz=fmax,
                                     f_low_hz=0.25 * float(freqs[0]),
                                     min_delay_s=abs(float(self._x[p] - self._x[ref])) / MAX_WAVE_SPEED_M_S)
+
+
+def _bridged(y: NDArray[np.float64], bad: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``y`` with its ``bad`` samples replaced by the straight line between their good neighbours."""
+    if not bad.any() or bad.all():
+        return y
+    i = np.arange(y.size)
+    good = ~bad
+    return np.where(bad, np.interp(i, i[good], y[good]), y)
 
 
 def _close_pair_allowed(close_pair_premise: bool | Literal["auto"], x: NDArray[np.float64],

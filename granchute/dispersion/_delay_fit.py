@@ -34,6 +34,7 @@ class DelayFit(NamedTuple):
     err_rad: float
     quality: float
     misfit_rad: float
+    misfit_sigma: float = 0.0
 
 
 def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, *,
@@ -131,11 +132,11 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
     # the curvature term's change of the phase delay is the linear model's error (strong dispersion)
     phase = 2 * np.pi * fk * tau0 + lin[0]
     err = math.hypot(max(lin[1], quad[1]), lin[0] - quad[0])
-    return DelayFit(float(fk), float(phase), float(err), lin[2], lin[3])
+    return DelayFit(float(fk), float(phase), float(err), lin[2], lin[3], lin[4])
 
 
 def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p0: NDArray[np.float64],
-                  fk: float) -> tuple[float, float, float, float]:
+                  fk: float) -> tuple[float, float, float, float, float]:
     """(phase delay beyond the alignment at fk [rad], its 1σ [rad], quality, misfit) of the fit of the residual
     phase ph ≈ −2π f Σ_j p_j (f − f_c)^j, bins weighted by the inverse circular variance of their
     neighbours' residuals, the covariance scaled by the Birge ratio when χ²/dof > 1."""
@@ -159,4 +160,7 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p
     z = np.convolve(np.exp(1j * res), kern, mode="same")
     coherent = np.abs(z) >= 0.5
     misfit = float(np.max(np.abs(np.angle(z[coherent])))) if coherent.any() else math.pi
-    return float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit
+    # the same in units of each window's own 1σ: the circular spread of its mean, √(−2 ln R)/√n
+    spread = np.sqrt(-2.0 * np.log(np.clip(np.abs(z), 1e-6, 0.999999))) / math.sqrt(kern.size)
+    misfit_sigma = float(np.max(np.abs(np.angle(z[coherent])) / spread[coherent])) if coherent.any() else np.inf
+    return float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma

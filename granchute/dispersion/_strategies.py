@@ -144,6 +144,12 @@ MAX_FIT_MISFIT_RAD = 0.5
 """Largest phase [rad] of the fit's residuals averaged over neighbouring bins: beyond it the smooth
 delay model does not follow the data (strong dispersion at low frequency) and may slip a cycle."""
 
+MAX_FIT_MISFIT_SIGMA = 4.0
+"""A misfit beyond :data:`MAX_FIT_MISFIT_RAD` is still accepted when it lies within this many of its
+window's own 1σ (the circular spread of the window's mean): over a wide band of noisy bins the
+largest window residual exceeds 0.5 rad by chance (2-3σ at the third harmonic of a 60 cm pair),
+while a delay the model does not follow is coherent, many σ."""
+
 MIN_SIGNIFICANCE = 5.0
 """Correlation peak [RMS] below which broadband content is taken as not propagating: the largest
 of many noise values is about 5 (a smeared but real peak of dispersing noise stays above)."""
@@ -408,7 +414,7 @@ def broadband_estimate(ctx: CycleContext) -> Estimate | None:
 def _fitted(ctx: CycleContext) -> tuple[tuple[float, float], list[tuple[float, float] | None]] | None:
     """((θ, u), [(θ, u) of each half]) of the fitted phase delay at this harmonic, u = 3σ [cycles];
     None when the whole record's fit is missing, below :data:`MIN_FIT_QUALITY` or beyond
-    :data:`MAX_FIT_MISFIT_RAD` (such halves: None)."""
+    :data:`MAX_FIT_MISFIT_RAD` and :data:`MAX_FIT_MISFIT_SIGMA` (such halves: None)."""
     fits = ctx.phase_delay_fits()
     if fits is None:
         return None
@@ -416,7 +422,8 @@ def _fitted(ctx: CycleContext) -> tuple[tuple[float, float], list[tuple[float, f
 
     def one(fl: list[DelayFit | None]) -> tuple[float, float] | None:
         d = fl[k] if k < len(fl) else None
-        if d is None or not (d.quality >= MIN_FIT_QUALITY and d.misfit_rad <= MAX_FIT_MISFIT_RAD):
+        if d is None or not (d.quality >= MIN_FIT_QUALITY
+                             and (d.misfit_rad <= MAX_FIT_MISFIT_RAD or d.misfit_sigma <= MAX_FIT_MISFIT_SIGMA)):
             return None
         return d.phase_rad, 3.0 * d.err_rad / TWO_PI
 
