@@ -23,6 +23,10 @@ from granchute._numerics import weighted_least_squares
 
 __all__ = ["DelayFit", "fit_phase_delay"]
 
+CURVED_MISFIT_SIGMA = 4.0
+"""Misfit of the straight delay [its windows' 1σ] beyond which a delay with a curvature term is
+reported instead, when that halves the misfit (a long record resolves the bend of τ(f))."""
+
 
 class DelayFit(NamedTuple):
     """Phase delay 2π f τ(f) [rad] at ``frequency_hz`` and its 1σ [rad]; the fit's quality (mean cos of
@@ -129,10 +133,12 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
             best = (float(score[i]), float(ds[i]), float(s))
     lin = _gauss_newton(ff, ph, fc, np.array([best[1], best[2]]), fk)
     quad = _gauss_newton(ff, ph, fc, np.array([best[1], best[2], 0.0]), fk)
-    # the curvature term's change of the phase delay is the linear model's error (strong dispersion)
-    phase = 2 * np.pi * fk * tau0 + lin[0]
+    # the curvature term's change of the phase delay is the linear model's error (strong dispersion);
+    # when the linear model's misfit is many σ and the quadratic's is not, the quadratic one is taken
+    use = quad if (lin[4] > CURVED_MISFIT_SIGMA and quad[4] < lin[4] / 2) else lin
+    phase = 2 * np.pi * fk * tau0 + use[0]
     err = math.hypot(max(lin[1], quad[1]), lin[0] - quad[0])
-    return DelayFit(float(fk), float(phase), float(err), lin[2], lin[3], lin[4])
+    return DelayFit(float(fk), float(phase), float(err), use[2], use[3], use[4])
 
 
 def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p0: NDArray[np.float64],
