@@ -24,6 +24,7 @@ from granchute.dispersion._delay_fit import DelayFit, fit_phase_delay
 from granchute.dispersion._strategies import (
     CYCLE_STRATEGIES,
     DEFAULT_SPEED_GUESS_REL_ERR,
+    MIN_FIT_QUALITY,
     CycleContext,
     CycleStrategy,
     Estimate,
@@ -119,8 +120,13 @@ class _BroadbandPhases:
             n = a.size // 2
             kw = {"delay_s": cp.delay_s, "f0_hz": float(self._freqs[0]), "targets_hz": self._freqs,
                   "lines_hz": np.asarray(self._lines(), dtype=np.float64)}
-            self._fits[p] = tuple(fit_phase_delay(a[c], b[c], fs, **kw)  # type: ignore[arg-type]
-                                  for c in (slice(None), slice(0, n), slice(n, 2 * n)))
+            whole = fit_phase_delay(a, b, fs, **kw)  # type: ignore[arg-type]
+            if any(d is not None and d.quality >= MIN_FIT_QUALITY for d in whole):
+                halves = [fit_phase_delay(a[c], b[c], fs, **kw)  # type: ignore[arg-type]
+                          for c in (slice(0, n), slice(n, 2 * n))]
+            else:  # nothing to check: no harmonic's whole-record fit is usable
+                halves = [[None] * len(whole), [None] * len(whole)]
+            self._fits[p] = (whole, *halves)
         return self._fits[p]
 
     def _series(self) -> tuple[NDArray[np.float64], float, NDArray[np.bool_] | None]:

@@ -23,6 +23,9 @@ from granchute._numerics import weighted_least_squares
 
 __all__ = ["DelayFit", "fit_phase_delay"]
 
+MIN_FIT_BINS = 8
+"""Fewest usable bins a delay fit runs on."""
+
 CURVED_MISFIT_SIGMA = 4.0
 """Misfit of the straight delay [its windows' 1σ] beyond which a delay with a curvature term is
 reported instead, when that halves the misfit (a long record resolves the bend of τ(f))."""
@@ -47,12 +50,14 @@ def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     """Frequencies and X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a."""
     n = a.size - lag
     t = np.arange(n) / fs_hz
-    cols = [np.ones(n), t, t * t]
+    u = np.linspace(-1.0, 1.0, n)
+    cols = [np.ones(n), u, u * u]
     for fl in lines_hz[lines_hz <= f_hi + 2.0]:
         cols += [np.cos(2 * np.pi * fl * t), np.sin(2 * np.pi * fl * t)]
     A = np.column_stack(cols)
     ab = np.stack([a[:n], b[lag:lag + n]], axis=1)
-    r = ab - A @ np.linalg.lstsq(A, ab, rcond=None)[0]
+    # normal equations: a few well-conditioned columns (trend on [-1, 1], lines at least a bin apart)
+    r = ab - A @ np.linalg.lstsq(A.T @ A, A.T @ ab, rcond=None)[0]
     w = np.ones(n)
     q = int(0.05 * n)
     if q > 0:
@@ -101,11 +106,14 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     if not lag < a.size // 2:
         return [None] * len(targets_hz)
     f_hi_all = float(np.max(targets_hz)) + 0.75 * f0_hz
-    f, S = _residual_spectrum(a, b, fs_hz, lag, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
+    f = np.fft.rfftfreq(a.size - lag, 1.0 / fs_hz).astype(np.float64)
     df = float(f[1] - f[0])
     keep = f >= max(2 * df, 0.1 * f0_hz)
     for fl in lines_hz:
         keep &= np.abs(f - fl) > max(2.5 * df, 0.13 * f0_hz)
+    if np.count_nonzero(keep & (f <= f_hi_all)) < MIN_FIT_BINS:
+        return [None] * len(targets_hz)  # the overlap is too short to resolve the band between the lines
+    _, S = _residual_spectrum(a, b, fs_hz, lag, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
     tau0 = lag / fs_hz
     return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion)
             for fk in targets_hz]
@@ -115,22 +123,26 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
              tau0: float, max_dispersion: float) -> DelayFit | None:
     """:func:`fit_phase_delay` at one target: grid search, Gauss–Newton, the phase delay and its 1σ."""
     idx = np.flatnonzero(keep & (f <= f_hi) & (np.abs(S) > 0))
-    if idx.size < 8:
+    if idx.size < MIN_FIT_BINS:
         return None
     ff = f[idx]
     ph = np.angle(S[idx])     # residual phase −2π f (τ − lag) after the alignment
     fc = 0.5 * float(ff[0] + ff[-1])
     span = float(ff[-1] - ff[0])
-    # residual delay d: ph ≈ −2π f (d + s (f − f_c)); grid finer than a quarter cycle at f_hi
-    ds = np.arange(-0.5, 0.5, 0.125 / f_hi)
+    # residual delay d: ph ≈ −2π f (d + s (f − f_c)); for each slope s the score over a grid of d
+    # finer than a sixteenth of a cycle at f_hi is one inverse FFT over the bins (f = m Δf)
+    df = float(f[1] - f[0])
+    m = np.rint(ff / df).astype(np.int64)
+    L = 1 << math.ceil(math.log2(max(16.0 * f_hi / df, float(m[-1] + 1), 16.0)))
+    d_grid = np.fft.fftfreq(L, df)
+    inside = np.abs(d_grid) < 0.5
     smax = max_dispersion * max(tau0, 0.1 / f_hi) / max(span, 1e-9)
-    best = (-2.0, 0.0, 0.0)
-    for s in np.linspace(-smax, smax, 25):
-        m = np.real(np.exp(1j * (ph[None, :] + 2 * np.pi * ff[None, :] * (ds[:, None] + s * (ff - fc)[None, :]))))
-        score = m.mean(axis=1)
-        i = int(np.argmax(score))
-        if score[i] > best[0]:
-            best = (float(score[i]), float(ds[i]), float(s))
+    slopes = np.linspace(-smax, smax, 25)
+    U = np.zeros((slopes.size, L), dtype=np.complex128)
+    U[:, m] = np.exp(1j * (ph[None, :] + 2 * np.pi * ff[None, :] * slopes[:, None] * (ff - fc)[None, :]))
+    score = np.where(inside[None, :], np.fft.ifft(U, axis=1).real * (L / ff.size), -2.0)
+    i_s, i_d = np.unravel_index(int(np.argmax(score)), score.shape)
+    best = (float(score[i_s, i_d]), float(d_grid[i_d]), float(slopes[i_s]))
     lin = _gauss_newton(ff, ph, fc, np.array([best[1], best[2]]), fk)
     quad = _gauss_newton(ff, ph, fc, np.array([best[1], best[2], 0.0]), fk)
     # the curvature term's change of the phase delay is the linear model's error (strong dispersion);
@@ -151,15 +163,17 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p
     half = max(1, min(8, (ff.size - 1) // 4))
     kern = np.ones(2 * half + 1) / (2 * half + 1)
     w = np.ones(ff.size)
-    cov = np.zeros((p.size, p.size))
     for _ in range(5):
         res = np.angle(np.exp(1j * (ph - J @ p)))
         R = np.clip(np.abs(np.convolve(np.exp(1j * res), kern, mode="same")), 1e-3, 0.999)
         w = 1.0 / np.clip(-2.0 * np.log(R), 1e-4, 10.0)
-        fit = weighted_least_squares(J, res, sigma=1.0 / np.sqrt(w), scale="absolute")
-        p += np.asarray(fit.coefficients)
-        cov = np.asarray(fit.covariance)
+        Jw = J * w[:, None]
+        step = np.linalg.lstsq(J.T @ Jw, Jw.T @ res, rcond=None)[0]  # the weighted normal equations
+        p += step
+        if float(np.max(np.abs(J @ step))) < 1e-4:  # converged: no bin's phase moves by 1e-4 rad
+            break
     res = np.angle(np.exp(1j * (ph - J @ p)))
+    cov = np.asarray(weighted_least_squares(J, res, sigma=1.0 / np.sqrt(w), scale="absolute").covariance)
     chi2 = float(np.sum(w * res**2)) / max(ff.size - p.size, 1)
     g = 2 * np.pi * fk * (fk - fc) ** np.arange(p.size)
     var = float(g @ cov @ g) * max(chi2, 1.0)
