@@ -130,10 +130,10 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
     fc = 0.5 * float(ff[0] + ff[-1])
     span = float(ff[-1] - ff[0])
     # residual delay d: ph ≈ −2π f (d + s (f − f_c)); for each slope s the score over a grid of d
-    # finer than a sixteenth of a cycle at f_hi is one inverse FFT over the bins (f = m Δf)
+    # an eighth of a cycle apart at f_hi is one inverse FFT over the bins (f = m Δf)
     df = float(f[1] - f[0])
     m = np.rint(ff / df).astype(np.int64)
-    L = 1 << math.ceil(math.log2(max(16.0 * f_hi / df, float(m[-1] + 1), 16.0)))
+    L = 1 << math.ceil(math.log2(max(8.0 * f_hi / df, float(m[-1] + 1), 16.0)))
     d_grid = np.fft.fftfreq(L, df)
     inside = np.abs(d_grid) < 0.5
     smax = max_dispersion * max(tau0, 0.1 / f_hi) / max(span, 1e-9)
