@@ -121,11 +121,14 @@ class _BroadbandPhases:
             kw = {"delay_s": cp.delay_s, "f0_hz": float(self._freqs[0]), "targets_hz": self._freqs,
                   "lines_hz": np.asarray(self._lines(), dtype=np.float64)}
             whole = fit_phase_delay(a, b, fs, **kw)  # type: ignore[arg-type]
-            if any(d is not None and d.quality >= MIN_FIT_QUALITY for d in whole):
-                halves = [fit_phase_delay(a[c], b[c], fs, **kw)  # type: ignore[arg-type]
-                          for c in (slice(0, n), slice(n, 2 * n))]
-            else:  # nothing to check: no harmonic's whole-record fit is usable
-                halves = [[None] * len(whole), [None] * len(whole)]
+            # each half is fitted only at the harmonics whose whole-record fit is usable
+            usable = [k for k, d in enumerate(whole) if d is not None and d.quality >= MIN_FIT_QUALITY]
+            halves: list[list[DelayFit | None]] = [[None] * len(whole), [None] * len(whole)]
+            if usable:
+                kw["targets_hz"] = self._freqs[usable]
+                for h, c in enumerate((slice(0, n), slice(n, 2 * n))):
+                    for k, d in zip(usable, fit_phase_delay(a[c], b[c], fs, **kw), strict=True):  # type: ignore[arg-type]
+                        halves[h][k] = d
             self._fits[p] = (whole, *halves)
         return self._fits[p]
 

@@ -170,7 +170,7 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p
         Jw = J * w[:, None]
         step = np.linalg.lstsq(J.T @ Jw, Jw.T @ res, rcond=None)[0]  # the weighted normal equations
         p += step
-        if float(np.max(np.abs(J @ step))) < 1e-4:  # converged: no bin's phase moves by 1e-4 rad
+        if float(np.max(np.abs(J @ step))) < 1e-3:  # converged: no bin's phase moves by 1e-3 rad (1.6e-4 cycle)
             break
     res = np.angle(np.exp(1j * (ph - J @ p)))
     cov = np.asarray(weighted_least_squares(J, res, sigma=1.0 / np.sqrt(w), scale="absolute").covariance)
