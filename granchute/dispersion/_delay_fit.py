@@ -144,7 +144,7 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
     i_s, i_d = np.unravel_index(int(np.argmax(score)), score.shape)
     best = (float(score[i_s, i_d]), float(d_grid[i_d]), float(slopes[i_s]))
     lin = _gauss_newton(ff, ph, fc, np.array([best[1], best[2]]), fk)
-    quad = _gauss_newton(ff, ph, fc, np.array([best[1], best[2], 0.0]), fk)
+    quad = _gauss_newton(ff, ph, fc, np.append(lin[5], 0.0), fk)  # from the straight delay's solution
     # the curvature term's change of the phase delay is the linear model's error (strong dispersion);
     # when the linear model's misfit is many σ and the quadratic's is not, the quadratic one is taken
     use = quad if (lin[4] > CURVED_MISFIT_SIGMA and quad[4] < lin[4] / 2) else lin
@@ -154,9 +154,9 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
 
 
 def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p0: NDArray[np.float64],
-                  fk: float) -> tuple[float, float, float, float, float]:
-    """(phase delay beyond the alignment at fk [rad], its 1σ [rad], quality, misfit) of the fit of the residual
-    phase ph ≈ −2π f Σ_j p_j (f − f_c)^j, bins weighted by the inverse circular variance of their
+                  fk: float) -> tuple[float, float, float, float, float, NDArray[np.float64]]:
+    """(phase delay beyond the alignment at fk [rad], its 1σ [rad], quality, misfit [rad], misfit [σ], p) of the
+    fit of the residual phase ph ≈ −2π f Σ_j p_j (f − f_c)^j, bins weighted by the inverse circular variance of their
     neighbours' residuals, the covariance scaled by the Birge ratio when χ²/dof > 1."""
     p = p0.astype(np.float64).copy()
     J = -2 * np.pi * ff[:, None] * (ff - fc)[:, None] ** np.arange(p.size)[None, :]
@@ -183,4 +183,4 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p
     # the same in units of each window's own 1σ: the circular spread of its mean, √(−2 ln R)/√n
     spread = np.sqrt(-2.0 * np.log(np.clip(np.abs(z), 1e-6, 0.999999))) / math.sqrt(kern.size)
     misfit_sigma = float(np.max(np.abs(np.angle(z[coherent])) / spread[coherent])) if coherent.any() else np.inf
-    return float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma
+    return float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p
