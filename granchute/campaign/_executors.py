@@ -130,6 +130,11 @@ class LocalExecutor:
             if p.is_alive():
                 p.kill()
                 p.join(1.0)
+        # let the pool's manager thread finish now: if it closes its wake-up pipe while the
+        # interpreter's exit hook writes to it, Python prints an OSError traceback after our line
+        manager = getattr(pool, "_executor_manager_thread", None)
+        if manager is not None:
+            manager.join(5.0)
 
 
 class DaskExecutor:
