@@ -64,12 +64,13 @@ def _analyse(case: Case):
     return rec, tab
 
 
-def corpus_rows() -> list[dict]:
-    """One row per (case, entry): truth, reported, pulls, and whether the reference resolves it."""
+def corpus_rows(*, reference: bool = True) -> list[dict]:
+    """One row per (case, entry): truth, reported, pulls, and whether the reference resolves it
+    (``reference=False``: not asked)."""
     rows = []
     for case in CASES:
         rec, tab = _analyse(case)
-        ref = _reference(case, rec)
+        ref = _reference(case, rec) if reference else {}
         t = rec["truth"]
         x = rec["probe_x_m"]
         for e in tab.entries:
