@@ -42,11 +42,11 @@ from granchute.signal import CrossPhase, DeltaH, Harmonics, cross_spectral_phase
 __all__ = ["MAINS_HZ", "CycleResolution", "resolve_cycles"]
 
 MAINS_HZ = (50.0, 60.0)
+"""Mains frequencies whose multiples (lamp flicker) are bridged in broadband cross-spectra."""
 
 MAX_WAVE_SPEED_M_S = 10.0
 """Fastest surface wave [m/s] the broadband delay search looks for: the probe spacing over it is the
 shortest delay searched (laboratory chute flows run at well under 5 m/s)."""
-"""Mains frequencies whose multiples (lamp flicker) are bridged in broadband cross-spectra."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,10 +113,7 @@ class _BroadbandPhases:
         if cp is None or not cp.delay_s > 0:
             return None
         if p not in self._fits:
-            y, fs, m = self._series()
-            a, b = y[self._ref].astype(np.float64), y[p].astype(np.float64)
-            if m is not None:  # each record's masked samples bridged linearly (zeros would add common content)
-                a, b = _bridged(a, m[self._ref]), _bridged(b, m[p])
+            a, b, fs = self._pair(p)
             n = a.size // 2
             kw = {"delay_s": cp.delay_s, "f0_hz": float(self._freqs[0]), "targets_hz": self._freqs,
                   "lines_hz": np.asarray(self._lines(), dtype=np.float64)}
@@ -131,6 +128,15 @@ class _BroadbandPhases:
                         halves[h][k] = d
             self._fits[p] = (whole, *halves)
         return self._fits[p]
+
+    def _pair(self, p: int) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """δh of the reference and of probe p [m] with each record's masked samples bridged linearly
+        (zeros at the same times in both would be common content, coherent at zero delay), and the rate."""
+        y, fs, m = self._series()
+        a, b = np.asarray(y[self._ref], dtype=np.float64), np.asarray(y[p], dtype=np.float64)
+        if m is not None:
+            a, b = _bridged(a, m[self._ref]), _bridged(b, m[p])
+        return a, b, fs
 
     def _series(self) -> tuple[NDArray[np.float64], float, NDArray[np.bool_] | None]:
         dh = self._dh
@@ -148,28 +154,14 @@ class _BroadbandPhases:
         return lines
 
     def _compute(self, p: int, half: int | None = None) -> CrossPhase:
-        dh, ref, freqs = self._dh, self._ref, self._freqs
-        fs: float | None
-        if isinstance(dh, DeltaH):
-            y, fs, m = dh.dh, dh.fs_hz, dh.mask
-        else:
-            y, fs, m = np.atleast_2d(np.asarray(dh)), self._fs_hz, None
-        if fs is None:
-            raise RecordingError("fs_hz is needed with an array dh for the broadband method")
-        fmax = float(freqs[-1])
-        lines = [*freqs.tolist(), *self._exclude]
-        for mains in MAINS_HZ:
-            lines += [mains * j for j in range(1, int(fmax / mains) + 2)]
-        a, b = np.asarray(y[ref], dtype=np.float64), np.asarray(y[p], dtype=np.float64)
-        if m is not None:  # masked samples bridged linearly in each record (zeros in both are common content)
-            a, b = _bridged(a, m[ref]), _bridged(b, m[p])
+        a, b, fs = self._pair(p)
         if half is not None:
             n = a.size // 2
             cut = slice(half * n, (half + 1) * n)
             a, b = a[cut], b[cut]
-        return cross_spectral_phase(a, b, fs, exclude_hz=lines, f_max_hz=fmax,
-                                    f_low_hz=0.25 * float(freqs[0]),
-                                    min_delay_s=abs(float(self._x[p] - self._x[ref])) / MAX_WAVE_SPEED_M_S)
+        return cross_spectral_phase(a, b, fs, exclude_hz=self._lines(), f_max_hz=float(self._freqs[-1]),
+                                    f_low_hz=0.25 * float(self._freqs[0]),
+                                    min_delay_s=abs(float(self._x[p] - self._x[self._ref])) / MAX_WAVE_SPEED_M_S)
 
 
 def _bridged(y: NDArray[np.float64], bad: NDArray[np.bool_]) -> NDArray[np.float64]:
