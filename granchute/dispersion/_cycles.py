@@ -91,6 +91,7 @@ class _BroadbandPhases:
         self._cache: dict[int, CrossPhase | None] = {}
         self._halves: dict[int, tuple[CrossPhase, CrossPhase]] = {}
         self._fits: dict[int, tuple[list[DelayFit | None], ...] | None] = {}
+        self._pairs: dict[int, tuple[NDArray[np.float64], NDArray[np.float64], float]] = {}
 
     def __call__(self, p: int) -> CrossPhase | None:
         if self._dh is None:
@@ -132,11 +133,13 @@ class _BroadbandPhases:
     def _pair(self, p: int) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
         """δh of the reference and of probe p [m] with each record's masked samples bridged linearly
         (zeros at the same times in both would be common content, coherent at zero delay), and the rate."""
-        y, fs, m = self._series()
-        a, b = np.asarray(y[self._ref], dtype=np.float64), np.asarray(y[p], dtype=np.float64)
-        if m is not None:
-            a, b = _bridged(a, m[self._ref]), _bridged(b, m[p])
-        return a, b, fs
+        if p not in self._pairs:
+            y, fs, m = self._series()
+            a, b = np.asarray(y[self._ref], dtype=np.float64), np.asarray(y[p], dtype=np.float64)
+            if m is not None:
+                a, b = _bridged(a, m[self._ref]), _bridged(b, m[p])
+            self._pairs[p] = (a, b, fs)
+        return self._pairs[p]
 
     def _series(self) -> tuple[NDArray[np.float64], float, NDArray[np.bool_] | None]:
         dh = self._dh

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from granchute._numerics import weighted_least_squares
+from granchute.signal import _tukey
 
 __all__ = ["DelayFit", "fit_phase_delay"]
 
@@ -31,23 +32,36 @@ CURVED_MISFIT_SIGMA = 4.0
 reported instead, when that halves the misfit (a long record resolves the bend of τ(f))."""
 
 
+class _Model(NamedTuple):
+    """One delay model fitted by :func:`_gauss_newton`."""
+
+    phase_rad: float
+    """Phase delay beyond the alignment at the target [rad]."""
+    err_rad: float
+    quality: float
+    misfit_rad: float
+    misfit_sigma: float
+    params: NDArray[np.float64]
+
+
 class DelayFit(NamedTuple):
     """Phase delay 2π f τ(f) [rad] at ``frequency_hz`` and its 1σ [rad]; the fit's quality (mean cos of
     its residuals, 0 … 1) and misfit (largest |phase| of the residuals averaged over neighbouring bins,
-    where they are coherent [rad]: a smooth residual is a delay the model does not follow)."""
+    where they are coherent [rad]: a smooth residual is a delay the model does not follow), and that
+    misfit in units of its window's own 1σ."""
 
     frequency_hz: float
     phase_rad: float
     err_rad: float
     quality: float
     misfit_rad: float
-    misfit_sigma: float = 0.0
+    misfit_sigma: float
 
 
 def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, *,
-                       lines_hz: NDArray[np.float64], f_hi: float) -> tuple[NDArray[np.float64],
-                                                                            NDArray[np.complex128]]:
-    """Frequencies and X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a."""
+                       lines_hz: NDArray[np.float64], f_hi: float) -> NDArray[np.complex128]:
+    """X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a
+    (bins of ``numpy.fft.rfftfreq(a.size - lag, 1 / fs_hz)``)."""
     n = a.size - lag
     t = np.arange(n) / fs_hz
     u = np.linspace(-1.0, 1.0, n)
@@ -58,13 +72,8 @@ def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     ab = np.stack([a[:n], b[lag:lag + n]], axis=1)
     # normal equations: a few well-conditioned columns (trend on [-1, 1], lines at least a bin apart)
     r = ab - A @ np.linalg.lstsq(A.T @ A, A.T @ ab, rcond=None)[0]
-    w = np.ones(n)
-    q = int(0.05 * n)
-    if q > 0:
-        w[:q] = 0.5 * (1 - np.cos(np.pi * np.arange(q) / q))
-        w[n - q:] = w[:q][::-1]
-    X = np.fft.rfft(r.T * w, axis=1)
-    return np.fft.rfftfreq(n, 1.0 / fs_hz).astype(np.float64), (X[1] * np.conj(X[0])).astype(np.complex128)
+    X = np.fft.rfft(r.T * _tukey(n, 0.1), axis=1)
+    return (X[1] * np.conj(X[0])).astype(np.complex128)
 
 
 def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, *, delay_s: float,
@@ -83,7 +92,7 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     Parameters
     ----------
     a, b : ndarray, shape (n,)
-        δh of the upstream and downstream probe [m] (masked samples 0).
+        δh of the upstream and downstream probe [m] (masked samples bridged).
     fs_hz : float
         Rate [Hz].
     delay_s : float, keyword-only
@@ -113,7 +122,7 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
         keep &= np.abs(f - fl) > max(2.5 * df, 0.13 * f0_hz)
     if np.count_nonzero(keep & (f <= f_hi_all)) < MIN_FIT_BINS:
         return [None] * len(targets_hz)  # the overlap is too short to resolve the band between the lines
-    _, S = _residual_spectrum(a, b, fs_hz, lag, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
+    S = _residual_spectrum(a, b, fs_hz, lag, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
     tau0 = lag / fs_hz
     return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion)
             for fk in targets_hz]
@@ -144,20 +153,20 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
     i_s, i_d = np.unravel_index(int(np.argmax(score)), score.shape)
     best = (float(score[i_s, i_d]), float(d_grid[i_d]), float(slopes[i_s]))
     lin = _gauss_newton(ff, ph, fc, np.array([best[1], best[2]]), fk)
-    quad = _gauss_newton(ff, ph, fc, np.append(lin[5], 0.0), fk)  # from the straight delay's solution
+    quad = _gauss_newton(ff, ph, fc, np.append(lin.params, 0.0), fk)  # from the straight delay's solution
     # the curvature term's change of the phase delay is the linear model's error (strong dispersion);
     # when the linear model's misfit is many σ and the quadratic's is not, the quadratic one is taken
-    use = quad if (lin[4] > CURVED_MISFIT_SIGMA and quad[4] < lin[4] / 2) else lin
-    phase = 2 * np.pi * fk * tau0 + use[0]
-    err = math.hypot(max(lin[1], quad[1]), lin[0] - quad[0])
-    return DelayFit(float(fk), float(phase), float(err), use[2], use[3], use[4])
+    use = quad if (lin.misfit_sigma > CURVED_MISFIT_SIGMA and quad.misfit_sigma < lin.misfit_sigma / 2) else lin
+    phase = 2 * np.pi * fk * tau0 + use.phase_rad
+    err = math.hypot(max(lin.err_rad, quad.err_rad), lin.phase_rad - quad.phase_rad)
+    return DelayFit(float(fk), float(phase), float(err), use.quality, use.misfit_rad, use.misfit_sigma)
 
 
 def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p0: NDArray[np.float64],
-                  fk: float) -> tuple[float, float, float, float, float, NDArray[np.float64]]:
-    """(phase delay beyond the alignment at fk [rad], its 1σ [rad], quality, misfit [rad], misfit [σ], p) of the
-    fit of the residual phase ph ≈ −2π f Σ_j p_j (f − f_c)^j, bins weighted by the inverse circular variance of their
-    neighbours' residuals, the covariance scaled by the Birge ratio when χ²/dof > 1."""
+                  fk: float) -> _Model:
+    """The fit of the residual phase ph ≈ −2π f Σ_j p_j (f − f_c)^j at target fk, bins weighted by the
+    inverse circular variance of their neighbours' residuals, the covariance scaled by the Birge ratio
+    when χ²/dof > 1."""
     p = p0.astype(np.float64).copy()
     J = -2 * np.pi * ff[:, None] * (ff - fc)[:, None] ** np.arange(p.size)[None, :]
     half = max(1, min(8, (ff.size - 1) // 4))
@@ -183,4 +192,4 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p
     # the same in units of each window's own 1σ: the circular spread of its mean, √(−2 ln R)/√n
     spread = np.sqrt(-2.0 * np.log(np.clip(np.abs(z), 1e-6, 0.999999))) / math.sqrt(kern.size)
     misfit_sigma = float(np.max(np.abs(np.angle(z[coherent])) / spread[coherent])) if coherent.any() else np.inf
-    return float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p
+    return _Model(float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p)

@@ -214,14 +214,14 @@ def _bulk_delay(a: NDArray[np.float64], b: NDArray[np.float64], band: _Band, *,
     the search over a wave half as strong. (The correlation's odd part r(τ) − r(−τ), from which
     the even common-mode peak drops out exactly, was tried: its noise is √2 larger and it found the
     wave less often, 4 in 6 records against 6 in 6 with lamp noise 1.5x the wave's.)"""
-    S0, f0, g0 = _cross_spectrum(a, b, band, "hann")
+    S0, freq, g0 = _cross_spectrum(a, b, band, "hann")
     nfull = fast_len(a.size)
     G = np.zeros(nfull // 2 + 1, dtype=np.complex128)
     with np.errstate(invalid="ignore", divide="ignore"):
         G[: S0.size] = np.where(g0, np.conj(S0) / np.abs(S0), 0)
     G = np.nan_to_num(G)
     r = np.fft.irfft(G, nfull)
-    used = f0[g0]
+    used = freq[g0]
     width = float(used[-1] - used[0]) if used.size > 1 else band.fs_hz / 2
     first = min(max(math.ceil(max(1.5 / max(width, 1e-12), min_delay_s) * band.fs_hz), 0), nfull // 2 - 1)
     lag = first + int(np.argmax(r[first: nfull // 2]))  # waves travel downstream: b lags a by lag samples
