@@ -20,6 +20,7 @@ the fallback, and plans use one thread unless ``GRANCHUTE_FFT_THREADS`` says oth
 
 from __future__ import annotations
 
+import functools
 import threading
 from pathlib import Path
 from typing import Any, Literal
@@ -206,6 +207,7 @@ def rfft(x: NDArray[Any]) -> NDArray[np.complexfloating[Any, Any]]:
     return out.reshape((*x.shape[:-1], out.shape[-1]))
 
 
+@functools.lru_cache(maxsize=1024)
 def fast_length_below(n: int) -> int:
     """The largest 5-smooth length (2^a 3^b 5^c) not above ``n`` (n >= 1).
 

@@ -43,3 +43,15 @@ def test_incoherent_probes_give_a_poor_fit():
     a, b = rng.standard_normal(4000), rng.standard_normal(4000)
     fits = fit_phase_delay(a, b, 500.0, delay_s=1.0, f0_hz=3.0, targets_hz=np.array([3.0]), lines_hz=np.array([3.0]))
     assert fits[0] is None or fits[0].quality < 0.7 or fits[0].misfit_rad > 0.5
+
+
+def test_line_rows_by_recurrence_are_the_lines_own_cos_and_sin():
+    from granchute.dispersion._delay_fit import _fill_line_rows
+
+    w = 2 * np.pi * np.arange(30000) / 2500.0
+    for lines in ([3.0, 6.0, 9.0], [2.9 * k for k in range(1, 11)], [3.0, 6.0, 50.0, 9.0, 100.0], [7.3]):
+        L = np.array(lines)
+        rows = np.full((2 * L.size, w.size), np.nan)
+        _fill_line_rows(rows, w, L)
+        own = np.concatenate([[np.cos(f * w), np.sin(f * w)] for f in L])
+        assert np.max(np.abs(rows - own)) < 1e-12, lines

@@ -19,7 +19,6 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from granchute._numerics import weighted_least_squares
 from granchute.signal import _tukey
 
 __all__ = ["DelayFit", "fit_phase_delay"]
@@ -63,17 +62,39 @@ def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     """X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a
     (bins of ``numpy.fft.rfftfreq(a.size - lag, 1 / fs_hz)``)."""
     n = a.size - lag
-    t = np.arange(n) / fs_hz
-    u = np.linspace(-1.0, 1.0, n)
-    cols = [np.ones(n), u, u * u]
-    for fl in lines_hz[lines_hz <= f_hi + 2.0]:
-        cols += [np.cos(2 * np.pi * fl * t), np.sin(2 * np.pi * fl * t)]
-    A = np.column_stack(cols)
-    ab = np.stack([a[:n], b[lag:lag + n]], axis=1)
+    w = (2 * np.pi / fs_hz) * np.arange(n, dtype=np.float64)
+    fitted = lines_hz[lines_hz <= f_hi + 2.0]
+    At = np.empty((3 + 2 * fitted.size, n))  # the design's columns as rows: contiguous to fill and to multiply
+    At[0] = 1.0
+    At[1] = np.linspace(-1.0, 1.0, n)
+    np.multiply(At[1], At[1], out=At[2])
+    _fill_line_rows(At[3:], w, fitted)
+    ab = np.stack([a[:n], b[lag:lag + n]])
     # normal equations: a few well-conditioned columns (trend on [-1, 1], lines at least a bin apart)
-    r = ab - A @ np.linalg.lstsq(A.T @ A, A.T @ ab, rcond=None)[0]
-    X = np.fft.rfft(r.T * _tukey(n, 0.1), axis=1)
+    r = ab - np.linalg.lstsq(At @ At.T, At @ ab.T, rcond=None)[0].T @ At
+    X = np.fft.rfft(r * _tukey(n, 0.1), axis=1)
     return (X[1] * np.conj(X[0])).astype(np.complex128)
+
+
+def _fill_line_rows(rows: NDArray[np.float64], w: NDArray[np.float64], lines_hz: NDArray[np.float64]) -> None:
+    """cos(2π f t), sin(2π f t) of each line into consecutive ``rows`` (``w`` = 2π t [rad/Hz]).
+
+    A line at twice or more the first is the first's harmonic k f₁ by the angle-addition recurrence
+    from the line at (k − 1) f₁ when that is the previous one, at a third of the cost of its own cos
+    and sin (they differ by 2e-13 at k = 10 over 6 s: the rounding of the argument 2π f t itself);
+    any other line gets its own."""
+    for j, fl in enumerate(lines_hz):
+        c, s = rows[2 * j], rows[2 * j + 1]
+        k = fl / lines_hz[0] if j > 0 else 0.0
+        if j > 0 and abs(k - round(k)) < 1e-12 and abs(lines_hz[j - 1] - (round(k) - 1) * lines_hz[0]) < 1e-12 * fl:
+            c1, s1, cp, sp = rows[0], rows[1], rows[2 * j - 2], rows[2 * j - 1]
+            np.multiply(cp, c1, out=c)
+            c -= sp * s1
+            np.multiply(sp, c1, out=s)
+            s += cp * s1
+        else:
+            np.cos(fl * w, out=c)
+            np.sin(fl * w, out=s)
 
 
 def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, *, delay_s: float,
@@ -171,25 +192,33 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p
     J = -2 * np.pi * ff[:, None] * (ff - fc)[:, None] ** np.arange(p.size)[None, :]
     half = max(1, min(8, (ff.size - 1) // 4))
     kern = np.ones(2 * half + 1) / (2 * half + 1)
-    w = np.ones(ff.size)
     for _ in range(5):
-        res = np.angle(np.exp(1j * (ph - J @ p)))
-        R = np.clip(np.abs(np.convolve(np.exp(1j * res), kern, mode="same")), 1e-3, 0.999)
+        e = np.exp(1j * (ph - J @ p))
+        R = np.clip(np.abs(np.convolve(e, kern, mode="same")), 1e-3, 0.999)
         w = 1.0 / np.clip(-2.0 * np.log(R), 1e-4, 10.0)
         Jw = J * w[:, None]
-        step = np.linalg.lstsq(J.T @ Jw, Jw.T @ res, rcond=None)[0]  # the weighted normal equations
+        step = _solve(J.T @ Jw, Jw.T @ np.angle(e))  # the weighted normal equations
         p += step
         if float(np.max(np.abs(J @ step))) < 1e-3:  # converged: no bin's phase moves by 1e-3 rad (1.6e-4 cycle)
             break
-    res = np.angle(np.exp(1j * (ph - J @ p)))
-    cov = np.asarray(weighted_least_squares(J, res, sigma=1.0 / np.sqrt(w), scale="absolute").covariance)
+    e = np.exp(1j * (ph - J @ p))
+    res = np.angle(e)
+    cov = np.linalg.pinv(J.T @ (J * w[:, None]))  # (Jᵀ W J)⁻¹: the weights as absolute inverse variances
     chi2 = float(np.sum(w * res**2)) / max(ff.size - p.size, 1)
     g = 2 * np.pi * fk * (fk - fc) ** np.arange(p.size)
     var = float(g @ cov @ g) * max(chi2, 1.0)
-    z = np.convolve(np.exp(1j * res), kern, mode="same")
+    z = np.convolve(e, kern, mode="same")
     coherent = np.abs(z) >= 0.5
     misfit = float(np.max(np.abs(np.angle(z[coherent])))) if coherent.any() else math.pi
     # the same in units of each window's own 1σ: the circular spread of its mean, √(−2 ln R)/√n
     spread = np.sqrt(-2.0 * np.log(np.clip(np.abs(z), 1e-6, 0.999999))) / math.sqrt(kern.size)
     misfit_sigma = float(np.max(np.abs(np.angle(z[coherent])) / spread[coherent])) if coherent.any() else np.inf
     return _Model(float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p)
+
+
+def _solve(N: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """N x = rhs for a small symmetric N; least squares when N is singular (too few bins for a curvature)."""
+    try:
+        return np.asarray(np.linalg.solve(N, rhs), dtype=np.float64)
+    except np.linalg.LinAlgError:
+        return np.asarray(np.linalg.lstsq(N, rhs, rcond=None)[0], dtype=np.float64)
