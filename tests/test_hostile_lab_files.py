@@ -75,7 +75,24 @@ def _convert_empty_mat(d: Path) -> list[str]:
     return ["convert", "e.mat", "out.npz", *X]
 
 
+def _tdms(kind: str):
+    def make(d: Path) -> list[str]:
+        nptdms = pytest.importorskip("nptdms", reason="TDMS files need npTDMS: pip install 'granchute[io]'")
+        p1 = np.array(["a"] * A.size) if kind == "text" else (2000 * B).astype(np.int16)
+        chans = [nptdms.ChannelObject("g", name, data, properties={"wf_increment": 1 / FS, "x_m": x})
+                 for name, data, x in (("p0", (2000 * A).astype(np.int16), 0.06), ("p1", p1, 0.16))]
+        with nptdms.TdmsWriter(d / "run.tdms") as w:
+            w.write_segment([nptdms.RootObject(), nptdms.GroupObject("g"), *chans])
+        if kind == "truncated":  # a copy that stopped two thirds of the way
+            data = (d / "run.tdms").read_bytes()
+            (d / "run.tdms").write_bytes(data[: 2 * len(data) // 3])
+        return ["analyze", "run.tdms", "--dark-counts", "0"]
+    return make
+
+
 CASES = {
+    "tdms-truncated": (_tdms("truncated"), 1, "the file may be truncated"),  # npTDMS's own messages: not printed twice
+    "tdms-text-channel": (_tdms("text"), 1, "channel 'p1' holds text"),
     "empty-mat": (_empty_mat, 1, "not a readable MAT file"),
     "convert-empty-mat": (_convert_empty_mat, 1, "not a readable MAT file"),
     "h5-external-link": (_h5_with("external"), 1, "external link"),

@@ -121,33 +121,36 @@ def _index_or_name(token: str, names: list[str]) -> int | None:
 def tdms_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any]) -> Layout:
     """Probe channels of a TDMS file: ``--channels`` names (``group/channel`` when ambiguous), else the one group."""
     tdms: Any = require("nptdms", extra="io", feature="reading TDMS recordings")
-    from granchute.recording._tdms import channel_metadata, iter_tdms_chunks
+    from granchute.recording._tdms import _kind, _read_notes, channel_metadata, iter_tdms_chunks
 
-    try:
-        f = tdms.TdmsFile.read_metadata(str(path))
-    except Exception as exc:  # npTDMS raises ValueError, KeyError, struct.error, EOFError on bad files
-        raise RecordingError(f"{src}: not a readable TDMS file (truncated or corrupt?): {exc}") from exc
-    everything = [(g, c) for g in f.groups() for c in g.channels()]
-    listing = _listing([(f"{g.name}/{c.name}", (len(c),)) for g, c in everything])
-    if sel.channels is None:
-        groups = [g for g in f.groups() if g.channels()]
-        if len(groups) != 1:
-            raise RecordingError(f"{src}: {len(groups)} TDMS groups hold channels; the file holds {listing}; "
-                                 f"name the probe channels with --channels A,B (group/channel when ambiguous)")
-        picked = [(groups[0], c) for c in groups[0].channels()]
-    else:
-        picked = [_tdms_channel(tok, everything, src, listing) for tok in sel.channels]
-    props: dict[str, Any] = dict(f.properties)
-    for g in dict.fromkeys(g for g, _ in picked):
-        props.update(g.properties)
-    data, channels, n = channel_metadata(props, [c for _, c in picked], src, overrides)
+    with _read_notes(src):
+        try:
+            f = tdms.TdmsFile.read_metadata(str(path))
+        except Exception as exc:  # npTDMS raises ValueError, KeyError, struct.error, EOFError on bad files
+            raise RecordingError(f"{src}: not a readable TDMS file (truncated or corrupt?): {exc}") from exc
+        everything = [(g, c) for g in f.groups() for c in g.channels()]
+        listing = _listing([(f"{g.name}/{c.name}", (len(c),)) for g, c in everything])
+        if sel.channels is None:
+            groups = [g for g in f.groups() if g.channels()]
+            if len(groups) != 1:
+                raise RecordingError(f"{src}: {len(groups)} TDMS groups hold channels; the file holds {listing}; "
+                                     f"name the probe channels with --channels A,B (group/channel when ambiguous)")
+            picked = [(groups[0], c) for c in groups[0].channels()]
+        else:
+            picked = [_tdms_channel(tok, everything, src, listing) for tok in sel.channels]
+        for _, c in picked:
+            if np.dtype(c.dtype).kind not in "iuf":
+                raise RecordingError(f"{src}: channel {c.name!r} holds {_kind(np.dtype(c.dtype))}; expected numbers "
+                                     f"(int16 counts or float volts)")
+        props: dict[str, Any] = dict(f.properties)
+        for g in dict.fromkeys(g for g, _ in picked):
+            props.update(g.properties)
+        data, channels, n = channel_metadata(props, [c for _, c in picked], src, overrides)
     kinds = {np.dtype(c.dtype) for c in channels}
     if len(kinds) > 1:
         raise RecordingError(f"{src}: the channels have different dtypes {sorted(str(k) for k in kinds)}; "
                              f"export them with one data type")
     dtype = kinds.pop()
-    if dtype.kind not in "iuf":
-        raise RecordingError(f"{src}: channel {channels[0].name!r} holds {dtype} data; expected numbers")
     from granchute.recording._bounds import check_stored, declared_bytes
 
     check_stored(declared_bytes((len(channels), n), dtype.itemsize), path.stat().st_size,
@@ -155,8 +158,9 @@ def tdms_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any])
     pairs = [(g.name, c.name) for g, c in picked]
 
     def read() -> NDArray[Any]:
-        full = tdms.TdmsFile.read(str(path))
-        return np.stack([full[gn][cn][:] for gn, cn in pairs])
+        with _read_notes(src):
+            full = tdms.TdmsFile.read(str(path))
+            return np.stack([full[gn][cn][:] for gn, cn in pairs])
 
     def chunks(m: int) -> Iterator[NDArray[Any]]:
         return iter_tdms_chunks(path, _DtypeOnly(dtype), m, channels=pairs)  # type: ignore[arg-type]

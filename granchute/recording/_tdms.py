@@ -13,7 +13,10 @@ written as one huge segment is streamed segment by segment: the bound is then it
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -22,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from granchute._fileio import atomic_path
-from granchute.errors import RecordingError, require
+from granchute.errors import GranchuteWarning, RecordingError, require
 from granchute.recording._core import (
     PER_PROBE_KEYS,
     Recording,
@@ -44,6 +47,47 @@ _WF = ("wf_increment", "wf_start_offset", "wf_samples", "wf_start_time", "x_m", 
 
 def _nptdms(feature: str) -> Any:
     return require("nptdms", extra="io", feature=feature)
+
+
+class _Notes(logging.Handler):
+    """npTDMS's log messages, kept in order without repeats."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        msg = " ".join(record.getMessage().split())
+        if msg not in self.messages:
+            self.messages.append(msg)
+
+
+@contextlib.contextmanager
+def _read_notes(src: str) -> Iterator[None]:
+    """npTDMS's warnings during a read, as granchute's: one :class:`GranchuteWarning` per message naming
+    the file, or, when the read fails, appended to the error (a file that ends early is truncated).
+
+    npTDMS gives each of its loggers its own console handler and lets them propagate too, so the
+    command line printed each message twice and neither said which file it was about."""
+    loggers = [lg for name, lg in list(logging.root.manager.loggerDict.items())
+               if name.startswith("nptdms") and isinstance(lg, logging.Logger)]
+    saved = [(lg, lg.handlers[:], lg.propagate) for lg in loggers]
+    notes = _Notes()
+    for lg in loggers:
+        lg.handlers = [notes]
+        lg.propagate = False
+    try:
+        yield
+    except RecordingError as exc:
+        if notes.messages:
+            raise RecordingError(f"{exc} (npTDMS: {'; '.join(notes.messages)}: the file may be truncated; "
+                                 f"copy it again from the acquisition machine)") from exc.__cause__
+        raise
+    finally:
+        for lg, handlers, propagate in saved:
+            lg.handlers, lg.propagate = handlers, propagate
+    for msg in notes.messages:
+        warnings.warn(f"{src}: npTDMS: {msg}", GranchuteWarning, stacklevel=3)
 
 
 def _prop(v: Any) -> Any:
@@ -202,35 +246,46 @@ def read_tdms(path: str | Path, *, group: str | None = None, **overrides: Any) -
     """
     tdms = _nptdms("reading TDMS recordings")
     path, src = existing_file(path)
-    try:
-        f = tdms.TdmsFile.read(str(path))
-    except Exception as exc:  # npTDMS raises ValueError, KeyError, struct.error, EOFError on bad files
-        raise RecordingError(f"{src}: not a readable TDMS file (truncated or corrupt?): {exc}") from exc
-    g = _select_group(f, group, src)
-    data, channels, _n = _tdms_metadata(g, src, overrides)
-    arrays = [c[:] for c in channels]
+    with _read_notes(src):
+        try:
+            f = tdms.TdmsFile.read(str(path))
+        except Exception as exc:  # npTDMS raises ValueError, KeyError, struct.error, EOFError on bad files
+            raise RecordingError(f"{src}: not a readable TDMS file (truncated or corrupt?): {exc}") from exc
+        g = _select_group(f, group, src)
+        data, channels, _n = _tdms_metadata(g, src, overrides)
+        arrays = [c[:] for c in channels]
+    for c, a in zip(channels, arrays, strict=True):
+        if a.dtype.kind not in "iuf":
+            raise RecordingError(f"{src}: channel {c.name!r} holds {_kind(a.dtype)}; expected numbers (int16 counts "
+                                 f"or float volts)")
     kinds = {a.dtype for a in arrays}
     if len(kinds) > 1:
         raise RecordingError(f"{src}: the channels have different dtypes {sorted(str(k) for k in kinds)}; "
                              f"export them with one data type")
-    for c, a in zip(channels, arrays, strict=True):
-        if a.dtype.kind not in "iuf":
-            raise RecordingError(f"{src}: channel {c.name!r} holds {a.dtype} data; expected numbers (int16 counts "
-                                 f"or float volts)")
     data["intensity"] = np.stack(arrays) if arrays else np.empty((0, 0))
     return recording_from_arrays(data, src, overrides)
+
+
+def _kind(dtype: np.dtype[Any]) -> str:
+    """What a channel of ``dtype`` holds, in words."""
+    return "text" if dtype.kind in "OSU" else f"{dtype} data"
 
 
 def read_tdms_header(path: str | Path, *, group: str | None = None, **overrides: Any) -> RecordingHeader:
     """Metadata, shape and dtype of a TDMS recording, from its metadata only."""
     tdms = _nptdms("reading TDMS recordings")
     path, src = existing_file(path)
-    try:
-        f = tdms.TdmsFile.read_metadata(str(path))
-    except Exception as exc:
-        raise RecordingError(f"{src}: not a readable TDMS file (truncated or corrupt?): {exc}") from exc
-    g = _select_group(f, group, src)
-    data, channels, n = _tdms_metadata(g, src, overrides)
+    with _read_notes(src):
+        try:
+            f = tdms.TdmsFile.read_metadata(str(path))
+        except Exception as exc:
+            raise RecordingError(f"{src}: not a readable TDMS file (truncated or corrupt?): {exc}") from exc
+        g = _select_group(f, group, src)
+        data, channels, n = _tdms_metadata(g, src, overrides)
+    for c in channels:
+        if np.dtype(c.dtype).kind not in "iuf":
+            raise RecordingError(f"{src}: channel {c.name!r} holds {_kind(np.dtype(c.dtype))}; expected numbers "
+                                 f"(int16 counts or float volts)")
     dtype = np.dtype(channels[0].dtype) if channels else np.dtype(np.float64)
     return RecordingHeader.from_fields(len(channels), n, dtype, ".tdms", data, src=src, overrides=overrides)
 
@@ -245,7 +300,7 @@ def iter_tdms_chunks(path: str | Path, header: RecordingHeader, chunk_samples: i
     """
     tdms = _nptdms("reading TDMS recordings")
     src = str(path)
-    with tdms.TdmsFile.open(str(path)) as f:
+    with _read_notes(src), tdms.TdmsFile.open(str(path)) as f:
         if channels is None:
             g = _select_group(f, group, src)
             channels = [(g.name, c.name) for c in g.channels()]
