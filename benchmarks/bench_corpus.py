@@ -7,7 +7,8 @@ Usage::
 Writes the corpus once as canonical npz files, then analyses every file with
 ``granchute.dispersion.analyze_file`` (default options, the case's speed guess) in a fresh
 subprocess per run, alternating this tree and ``--before`` so that both see the same machine load.
-Prints each run's time (imports excluded) and the ratio of the medians.
+Prints each run's time (imports excluded), the ratio of the medians, of the best runs (the least
+disturbed by other load) and the range of the ratios of the pairs.
 """
 
 from __future__ import annotations
@@ -72,7 +73,9 @@ def main() -> int:
             times["after"].append(run(ROOT, jobs))
             print(f"before {times['before'][-1]:.2f} s   after {times['after'][-1]:.2f} s", flush=True)
     b, a = statistics.median(times["before"]), statistics.median(times["after"])
-    print(f"{len(jobs)} recordings: median before {b:.2f} s, after {a:.2f} s, ratio {a / b:.2f}")
+    pairs = sorted(y / x for x, y in zip(times["before"], times["after"], strict=True))
+    print(f"{len(jobs)} recordings: median before {b:.2f} s, after {a:.2f} s, ratio {a / b:.2f}; "
+          f"best of each {min(times['after']) / min(times['before']):.2f}; pairs {pairs[0]:.2f}-{pairs[-1]:.2f}")
     return 0
 
 

@@ -19,6 +19,7 @@ truth but the forcing frequency where the lab gives it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -167,3 +168,17 @@ def test_errors_are_not_more_than_twice_too_large(rows):
     pulls += [r["v_pull"] for r in rows if r["v_pull"] is not None]
     assert len(pulls) > 100
     assert math.sqrt(np.mean(np.square(pulls))) >= 0.5
+
+
+def test_a_long_record_resolves_the_third_harmonic_of_a_far_pair():
+    """60 s over 60 cm resolves more of τ(f) than a straight or parabolic delay follows: the third
+    harmonic's fit takes the spline through the harmonics (without it, unresolved in 5 of 5 reseeds)."""
+    base = next(c for c in CASES if c.name == "far60-60s")
+    for s in (1, 2, 3):
+        case = dataclasses.replace(base, gen={**base.gen, "seed": base.gen["seed"] + 1000 * s})
+        rec, tab = _analyse(case)
+        t, x = rec["truth"], rec["probe_x_m"]
+        e = next(e for e in tab.entries if e.method == "pair" and e.harmonic == 3)
+        assert e.phase_velocity_m_s is not None, (s, tab.warnings)
+        assert abs(e.delta_phase_rad - t["wavenumber_per_m"][2] * (x[-1] - x[0])) < math.pi
+        assert abs(e.phase_velocity_m_s - t["phase_velocity_m_s"][2]) < 4 * e.phase_velocity_err_m_s

@@ -6,7 +6,8 @@ origin. Summing window-averaged bin-to-bin increments up from the first coherent
 carrying that window's increment down to 0 Hz (:func:`granchute.signal.cross_spectral_phase`)
 extrapolates the group delay of the content above the forcing frequency to 0 Hz: at a 60 cm
 spacing that is 0.2–0.4 cycles off at the forcing frequency. Here the per-bin phases themselves
-are fitted, through the origin, with a smooth delay τ(f) = a + b (f − f_c), after aligning the
+are fitted, through the origin, with a smooth delay τ(f) = a + b (f − f_c) (with a curvature term,
+or as a linear spline through the harmonics, where the data resolve its bend), after aligning the
 downstream record on the upstream one by the bulk delay (so that the overlapping content stays
 coherent); the phase delay at f is 2π f τ(f) and its error comes from the fit's covariance.
 """
@@ -19,6 +20,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from granchute.signal import _fast_len as fast_len
 from granchute.signal import _tukey
 
 __all__ = ["DelayFit", "fit_phase_delay"]
@@ -28,7 +30,9 @@ MIN_FIT_BINS = 8
 
 CURVED_MISFIT_SIGMA = 4.0
 """Misfit of the straight delay [its windows' 1σ] beyond which a delay with a curvature term is
-reported instead, when that halves the misfit (a long record resolves the bend of τ(f))."""
+reported instead, when that one's is within it or half as large (a long record resolves the bend
+of τ(f)); and of that one beyond which a linear spline with knots at the harmonics is tried the
+same way."""
 
 
 class _Model(NamedTuple):
@@ -59,9 +63,10 @@ class DelayFit(NamedTuple):
 
 def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, *,
                        lines_hz: NDArray[np.float64], f_hi: float) -> NDArray[np.complex128]:
-    """X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a
-    (bins of ``numpy.fft.rfftfreq(a.size - lag, 1 / fs_hz)``)."""
-    n = a.size - lag
+    """X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a, over the
+    longest 5-smooth stretch of the overlap (bins of ``numpy.fft.rfftfreq(fast_len(a.size - lag), 1 / fs_hz)``:
+    a length with a large prime factor makes the transform 5-15 times slower)."""
+    n = fast_len(a.size - lag)
     w = (2 * np.pi / fs_hz) * np.arange(n, dtype=np.float64)
     fitted = lines_hz[lines_hz <= f_hi + 2.0]
     At = np.empty((3 + 2 * fitted.size, n))  # the design's columns as rows: contiguous to fill and to multiply
@@ -108,7 +113,9 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     (|b| (f_max − f_min) ≤ ``max_dispersion`` a: the phase and group velocities of a granular wave
     differ by 20 % at most, Forterre & Pouliquen 2003, fig. 8), then Gauss–Newton with the bins
     weighted by the inverse circular variance of their neighbours' residuals; the covariance is
-    scaled by the Birge ratio when χ²/dof > 1.
+    scaled by the Birge ratio when χ²/dof > 1. The same with a curvature term, and where both
+    misfit (:data:`CURVED_MISFIT_SIGMA`) a linear spline with knots at the harmonics in the band;
+    a model's change of the phase delay from the one it replaces is added to the error.
 
     Parameters
     ----------
@@ -136,7 +143,7 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     if not lag < a.size // 2:
         return [None] * len(targets_hz)
     f_hi_all = float(np.max(targets_hz)) + 0.75 * f0_hz
-    f = np.fft.rfftfreq(a.size - lag, 1.0 / fs_hz).astype(np.float64)
+    f = np.fft.rfftfreq(fast_len(a.size - lag), 1.0 / fs_hz).astype(np.float64)
     df = float(f[1] - f[0])
     keep = f >= max(2 * df, 0.1 * f0_hz)
     for fl in lines_hz:
@@ -145,12 +152,14 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
         return [None] * len(targets_hz)  # the overlap is too short to resolve the band between the lines
     S = _residual_spectrum(a, b, fs_hz, lag, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
     tau0 = lag / fs_hz
-    return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion)
+    knots = np.sort(np.asarray(targets_hz, dtype=np.float64))
+    return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion,
+                     knots_hz=knots)
             for fk in targets_hz]
 
 
 def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np.bool_], *, fk: float, f_hi: float,
-             tau0: float, max_dispersion: float) -> DelayFit | None:
+             tau0: float, max_dispersion: float, knots_hz: NDArray[np.float64]) -> DelayFit | None:
     """:func:`fit_phase_delay` at one target: grid search, Gauss–Newton, the phase delay and its 1σ."""
     idx = np.flatnonzero(keep & (f <= f_hi) & (np.abs(S) > 0))
     if idx.size < MIN_FIT_BINS:
@@ -173,23 +182,46 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
     score = np.where(inside[None, :], np.fft.ifft(U, axis=1).real * (L / ff.size), -2.0)
     i_s, i_d = np.unravel_index(int(np.argmax(score)), score.shape)
     best = (float(score[i_s, i_d]), float(d_grid[i_d]), float(slopes[i_s]))
-    lin = _gauss_newton(ff, ph, fc, np.array([best[1], best[2]]), fk)
-    quad = _gauss_newton(ff, ph, fc, np.append(lin.params, 0.0), fk)  # from the straight delay's solution
+    lin = _gauss_newton(ff, ph, np.column_stack([np.ones_like(ff), ff - fc]), np.array([best[1], best[2]]),
+                        fk=fk, basis_at_target=np.array([1.0, fk - fc]))
+    quad = _gauss_newton(ff, ph, np.column_stack([np.ones_like(ff), ff - fc, (ff - fc) ** 2]),
+                         np.append(lin.params, 0.0), fk=fk, basis_at_target=np.array([1.0, fk - fc, (fk - fc) ** 2]))
     # the curvature term's change of the phase delay is the linear model's error (strong dispersion);
     # when the linear model's misfit is many σ and the quadratic's is not, the quadratic one is taken
-    use = quad if (lin.misfit_sigma > CURVED_MISFIT_SIGMA and quad.misfit_sigma < lin.misfit_sigma / 2) else lin
-    phase = 2 * np.pi * fk * tau0 + use.phase_rad
+    # (the same for the spline after it)
+    use = quad if lin.misfit_sigma > CURVED_MISFIT_SIGMA and _better(quad, lin) else lin
     err = math.hypot(max(lin.err_rad, quad.err_rad), lin.phase_rad - quad.phase_rad)
+    if use.misfit_sigma > CURVED_MISFIT_SIGMA:
+        # a long record resolves more of τ(f) than a parabola follows: a linear spline with a knot at
+        # each harmonic inside the band; its change of the phase delay joins the error as the
+        # curvature term's did
+        inner = knots_hz[(knots_hz > ff[0] + 2 * df) & (knots_hz < ff[-1] - 2 * df)]
+        kn = np.concatenate([[ff[0]], inner, [ff[-1]]])
+        if kn.size > 3:
+            eye = np.eye(kn.size)
+            spline = _gauss_newton(ff, ph, np.column_stack([np.interp(ff, kn, e) for e in eye]),
+                                   lin.params[0] + lin.params[1] * (kn - fc), fk=fk,
+                                   basis_at_target=np.array([np.interp(fk, kn, e) for e in eye]))
+            if _better(spline, use):
+                err = math.hypot(max(use.err_rad, spline.err_rad), use.phase_rad - spline.phase_rad)
+                use = spline
+    phase = 2 * np.pi * fk * tau0 + use.phase_rad
     return DelayFit(float(fk), float(phase), float(err), use.quality, use.misfit_rad, use.misfit_sigma)
 
 
-def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p0: NDArray[np.float64],
-                  fk: float) -> _Model:
-    """The fit of the residual phase ph ≈ −2π f Σ_j p_j (f − f_c)^j at target fk, bins weighted by the
-    inverse circular variance of their neighbours' residuals, the covariance scaled by the Birge ratio
-    when χ²/dof > 1."""
+def _better(curved: _Model, straight: _Model) -> bool:
+    """Whether ``curved`` follows the data where ``straight`` misfits: within
+    :data:`CURVED_MISFIT_SIGMA`, or with half its misfit."""
+    return curved.misfit_sigma <= CURVED_MISFIT_SIGMA or curved.misfit_sigma < straight.misfit_sigma / 2
+
+
+def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], basis: NDArray[np.float64],
+                  p0: NDArray[np.float64], *, fk: float, basis_at_target: NDArray[np.float64]) -> _Model:
+    """The fit of the residual phase ph ≈ −2π f Σ_j p_j B_j(f) (``basis`` B at the bins, and at target fk),
+    bins weighted by the inverse circular variance of their neighbours' residuals, the covariance
+    scaled by the Birge ratio when χ²/dof > 1."""
     p = p0.astype(np.float64).copy()
-    J = -2 * np.pi * ff[:, None] * (ff - fc)[:, None] ** np.arange(p.size)[None, :]
+    J = -2 * np.pi * ff[:, None] * basis
     half = max(1, min(8, (ff.size - 1) // 4))
     kern = np.ones(2 * half + 1) / (2 * half + 1)
     for _ in range(5):
@@ -205,7 +237,7 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, p
     res = np.angle(e)
     cov = np.linalg.pinv(J.T @ (J * w[:, None]))  # (Jᵀ W J)⁻¹: the weights as absolute inverse variances
     chi2 = float(np.sum(w * res**2)) / max(ff.size - p.size, 1)
-    g = 2 * np.pi * fk * (fk - fc) ** np.arange(p.size)
+    g = 2 * np.pi * fk * basis_at_target
     var = float(g @ cov @ g) * max(chi2, 1.0)
     z = np.convolve(e, kern, mode="same")
     coherent = np.abs(z) >= 0.5
