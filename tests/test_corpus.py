@@ -171,8 +171,9 @@ def test_errors_are_not_more_than_twice_too_large(rows):
 
 
 def test_a_long_record_resolves_the_third_harmonic_of_a_far_pair():
-    """60 s over 60 cm resolves more of τ(f) than a straight or parabolic delay follows: the third
-    harmonic's fit takes the spline through the harmonics (without it, unresolved in 5 of 5 reseeds)."""
+    """60 s over 60 cm resolves more of τ(f) than a straight delay follows: the third harmonic's fit
+    takes the curved delay (seed set 1) or the spline through the harmonics (2 and 3); with the
+    spline left out, or a curved model taken only when it halves the misfit, this fails."""
     base = next(c for c in CASES if c.name == "far60-60s")
     for s in (1, 2, 3):
         case = dataclasses.replace(base, gen={**base.gen, "seed": base.gen["seed"] + 1000 * s})

@@ -49,7 +49,8 @@ def test_line_rows_by_recurrence_are_the_lines_own_cos_and_sin():
     from granchute.dispersion._delay_fit import _fill_line_rows
 
     w = 2 * np.pi * np.arange(30000) / 2500.0
-    for lines in ([3.0, 6.0, 9.0], [2.9 * k for k in range(1, 11)], [3.0, 6.0, 50.0, 9.0, 100.0], [7.3]):
+    for lines in ([3.0, 6.0, 9.0], [2.9 * k for k in range(1, 11)], [3.0, 6.0, 50.0, 9.0, 100.0], [7.3],
+                  [0.0, 3.0, 6.0], [3.0, 3.0, 6.0], [9.0, 6.0, 3.0]):
         L = np.array(lines)
         rows = np.full((2 * L.size, w.size), np.nan)
         _fill_line_rows(rows, w, L)

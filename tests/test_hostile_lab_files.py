@@ -91,7 +91,7 @@ def _tdms(kind: str):
 
 
 CASES = {
-    "tdms-truncated": (_tdms("truncated"), 1, "the file may be truncated"),  # npTDMS's own messages: not printed twice
+    "tdms-truncated": (_tdms("truncated"), 1, "the file ends early and may be truncated"),  # npTDMS's own messages: not printed twice
     "tdms-text-channel": (_tdms("text"), 1, "channel 'p1' holds text"),
     "empty-mat": (_empty_mat, 1, "not a readable MAT file"),
     "convert-empty-mat": (_convert_empty_mat, 1, "not a readable MAT file"),
@@ -153,3 +153,30 @@ def test_an_unplanned_exception_is_one_line_with_the_way_to_the_traceback(monkey
     assert len(err) == 1 and "internal error (TypeError: an unplanned failure)" in err[0] and "--debug" in err[0]
     with pytest.raises(TypeError):
         cli.main(["boom", "--debug"])
+
+
+def test_an_nptdms_message_on_a_readable_file_is_one_warning_naming_the_file(tmp_path):
+    """npTDMS logs through its own console handler and propagates too: granchute shows each message once."""
+    nptdms = pytest.importorskip("nptdms", reason="TDMS files need npTDMS: pip install 'granchute[io]'")
+    props = {"wf_increment": 1 / FS, "NI_Number_Of_Scales": 1, "NI_Scale[0]_Scale_Type": "Bogus"}
+    chans = [nptdms.ChannelObject("g", name, (2000 * y).astype(np.int16), properties={**props, "x_m": x})
+             for name, y, x in (("p0", A, 0.06), ("p1", B, 0.16))]
+    with nptdms.TdmsWriter(tmp_path / "run.tdms") as w:
+        w.write_segment([nptdms.RootObject(), nptdms.GroupObject("g"), *chans])
+    out = _granchute("analyze", "run.tdms", "--dark-counts", "0", "--forcing-hz", "3", "--json", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stderr.splitlines() if "Bogus" in ln]
+    assert lines == ["warning: run.tdms: npTDMS: Unsupported scale type: Bogus"], out.stderr
+
+
+def test_nptdms_logs_as_usual_outside_granchute_reads(tmp_path, caplog):
+    pytest.importorskip("nptdms", reason="TDMS files need npTDMS: pip install 'granchute[io]'")
+    import logging
+
+    from granchute.recording._tdms import _read_notes
+
+    with pytest.warns(Warning, match="x.tdms: npTDMS: inside"), _read_notes("x.tdms"):
+        logging.getLogger("nptdms.reader").warning("inside")
+    with caplog.at_level(logging.WARNING, logger="nptdms.reader"):
+        logging.getLogger("nptdms.reader").warning("outside")
+    assert "outside" in caplog.text and "inside" not in caplog.text

@@ -117,7 +117,7 @@ class _BroadbandPhases:
             a, b, fs = self._pair(p)
             n = a.size // 2
             kw = {"delay_s": cp.delay_s, "f0_hz": float(self._freqs[0]), "targets_hz": self._freqs,
-                  "lines_hz": np.asarray(self._lines(), dtype=np.float64)}
+                  "lines_hz": np.asarray(self._lines(), dtype=np.float64), "knots_hz": self._freqs}
             whole = fit_phase_delay(a, b, fs, **kw)  # type: ignore[arg-type]
             # each half is fitted only at the harmonics whose whole-record fit is usable
             usable = [k for k, d in enumerate(whole) if d is not None and d.quality >= MIN_FIT_QUALITY]

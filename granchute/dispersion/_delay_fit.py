@@ -90,8 +90,8 @@ def _fill_line_rows(rows: NDArray[np.float64], w: NDArray[np.float64], lines_hz:
     any other line gets its own."""
     for j, fl in enumerate(lines_hz):
         c, s = rows[2 * j], rows[2 * j + 1]
-        k = fl / lines_hz[0] if j > 0 else 0.0
-        if j > 0 and abs(k - round(k)) < 1e-12 and abs(lines_hz[j - 1] - (round(k) - 1) * lines_hz[0]) < 1e-12 * fl:
+        k = fl / lines_hz[0] if j > 0 and lines_hz[0] > 0 else 0.0
+        if k >= 2 and abs(k - round(k)) < 1e-12 and abs(lines_hz[j - 1] - (round(k) - 1) * lines_hz[0]) < 1e-12 * fl:
             c1, s1, cp, sp = rows[0], rows[1], rows[2 * j - 2], rows[2 * j - 1]
             np.multiply(cp, c1, out=c)
             c -= sp * s1
@@ -104,7 +104,7 @@ def _fill_line_rows(rows: NDArray[np.float64], w: NDArray[np.float64], lines_hz:
 
 def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, *, delay_s: float,
                     f0_hz: float, targets_hz: NDArray[np.float64], lines_hz: NDArray[np.float64],
-                    max_dispersion: float = 0.3) -> list[DelayFit | None]:
+                    max_dispersion: float = 0.3, knots_hz: NDArray[np.float64] | None = None) -> list[DelayFit | None]:
     """Phase delay of b on a at each target frequency from a through-the-origin fit of arg(X_b X_a*).
 
     Per target f_k the bins from max(2 bins, 0.1 f0) to f_k + 0.75 f0 are used, less the bins
@@ -133,6 +133,9 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
         Forced and mains lines to leave out [Hz].
     max_dispersion : float, keyword-only
         Largest relative change of τ over the fitted band.
+    knots_hz : ndarray, keyword-only, optional
+        Knots of the spline delay [Hz] (default ``targets_hz``; give every harmonic when fitting a
+        part of the record at some of them, so that the part is fitted with the same model).
 
     Returns
     -------
@@ -152,7 +155,7 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
         return [None] * len(targets_hz)  # the overlap is too short to resolve the band between the lines
     S = _residual_spectrum(a, b, fs_hz, lag, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
     tau0 = lag / fs_hz
-    knots = np.sort(np.asarray(targets_hz, dtype=np.float64))
+    knots = np.unique(np.asarray(targets_hz if knots_hz is None else knots_hz, dtype=np.float64))
     return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion,
                      knots_hz=knots)
             for fk in targets_hz]
@@ -197,13 +200,13 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
         # curvature term's did
         inner = knots_hz[(knots_hz > ff[0] + 2 * df) & (knots_hz < ff[-1] - 2 * df)]
         kn = np.concatenate([[ff[0]], inner, [ff[-1]]])
-        if kn.size > 3:
+        if kn.size > 3 and kn[0] < fk < kn[-1]:
             eye = np.eye(kn.size)
             spline = _gauss_newton(ff, ph, np.column_stack([np.interp(ff, kn, e) for e in eye]),
                                    lin.params[0] + lin.params[1] * (kn - fc), fk=fk,
                                    basis_at_target=np.array([np.interp(fk, kn, e) for e in eye]))
             if _better(spline, use):
-                err = math.hypot(max(use.err_rad, spline.err_rad), use.phase_rad - spline.phase_rad)
+                err = math.hypot(max(err, spline.err_rad), use.phase_rad - spline.phase_rad)
                 use = spline
     phase = 2 * np.pi * fk * tau0 + use.phase_rad
     return DelayFit(float(fk), float(phase), float(err), use.quality, use.misfit_rad, use.misfit_sigma)

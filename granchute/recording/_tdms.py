@@ -14,6 +14,7 @@ written as one huge segment is streamed segment by segment: the bound is then it
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import json
 import logging
 import warnings
@@ -49,45 +50,70 @@ def _nptdms(feature: str) -> Any:
     return require("nptdms", extra="io", feature=feature)
 
 
-class _Notes(logging.Handler):
-    """npTDMS's log messages, kept in order without repeats."""
+class _Notes:
+    """npTDMS's log messages during one read, in order, without repeats."""
 
     def __init__(self) -> None:
-        super().__init__(logging.WARNING)
         self.messages: list[str] = []
 
-    def emit(self, record: logging.LogRecord) -> None:
+    def add(self, record: logging.LogRecord) -> None:
         msg = " ".join(record.getMessage().split())
         if msg not in self.messages:
             self.messages.append(msg)
 
 
+_ACTIVE: contextvars.ContextVar[_Notes | None] = contextvars.ContextVar("granchute_tdms_notes", default=None)
+"""The notes of the read under way in this thread (None: npTDMS logs as it always does)."""
+_REPORTED: dict[str, set[str]] = {}
+"""npTDMS messages already issued as a warning, per file (its header and its data are read apart)."""
+
+
+class _ToTheRead(logging.Filter):
+    """On npTDMS's loggers: a record logged during one of granchute's reads goes to that read's notes
+    and no further (npTDMS's own console handler and a propagating root handler printed each message
+    twice, neither naming the file)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        notes = _ACTIVE.get()
+        if notes is None:
+            return True
+        notes.add(record)
+        return False
+
+
+_FILTER = _ToTheRead()
+_ENDS_EARLY = ("less data than expected", "not a multiple of the chunk size", "truncat")
+"""Words of npTDMS's messages about a file that stops before its metadata say it should."""
+
+
 @contextlib.contextmanager
 def _read_notes(src: str) -> Iterator[None]:
-    """npTDMS's warnings during a read, as granchute's: one :class:`GranchuteWarning` per message naming
-    the file, or, when the read fails, appended to the error (a file that ends early is truncated).
+    """npTDMS's warnings during a read, as granchute's: one :class:`GranchuteWarning` per message and
+    file, or, when the read fails with a :class:`RecordingError`, appended to its message.
 
-    npTDMS gives each of its loggers its own console handler and lets them propagate too, so the
-    command line printed each message twice and neither said which file it was about."""
-    loggers = [lg for name, lg in list(logging.root.manager.loggerDict.items())
-               if name.startswith("nptdms") and isinstance(lg, logging.Logger)]
-    saved = [(lg, lg.handlers[:], lg.propagate) for lg in loggers]
+    Never held across a ``yield`` of the caller: the notes belong to the thread's current context."""
+    for name, lg in list(logging.root.manager.loggerDict.items()):
+        if name.startswith("nptdms") and isinstance(lg, logging.Logger) and _FILTER not in lg.filters:
+            lg.addFilter(_FILTER)
     notes = _Notes()
-    for lg in loggers:
-        lg.handlers = [notes]
-        lg.propagate = False
+    token = _ACTIVE.set(notes)
     try:
         yield
     except RecordingError as exc:
-        if notes.messages:
-            raise RecordingError(f"{exc} (npTDMS: {'; '.join(notes.messages)}: the file may be truncated; "
-                                 f"copy it again from the acquisition machine)") from exc.__cause__
+        if notes.messages and exc.args:
+            early = any(h in m.lower() for m in notes.messages for h in _ENDS_EARLY)
+            hint = (": the file ends early and may be truncated; copy it again from the acquisition machine"
+                    if early else "")
+            exc.args = (f"{exc.args[0]} (npTDMS: {'; '.join(notes.messages)}{hint})", *exc.args[1:])
+        notes.messages.clear()
         raise
     finally:
-        for lg, handlers, propagate in saved:
-            lg.handlers, lg.propagate = handlers, propagate
-    for msg in notes.messages:
-        warnings.warn(f"{src}: npTDMS: {msg}", GranchuteWarning, stacklevel=3)
+        _ACTIVE.reset(token)
+        seen = _REPORTED.setdefault(src, set())
+        for msg in notes.messages:
+            if msg not in seen:
+                seen.add(msg)
+                warnings.warn(f"{src}: npTDMS: {msg}", GranchuteWarning, stacklevel=4)
 
 
 def _prop(v: Any) -> Any:
@@ -300,22 +326,31 @@ def iter_tdms_chunks(path: str | Path, header: RecordingHeader, chunk_samples: i
     """
     tdms = _nptdms("reading TDMS recordings")
     src = str(path)
-    with _read_notes(src), tdms.TdmsFile.open(str(path)) as f:
-        if channels is None:
-            g = _select_group(f, group, src)
-            channels = [(g.name, c.name) for c in g.channels()]
-        names = channels
+    with _read_notes(src):
+        f = tdms.TdmsFile.open(str(path))
+    with f:
+        with _read_notes(src):
+            if channels is None:
+                g = _select_group(f, group, src)
+                channels = [(g.name, c.name) for c in g.channels()]
+            names = channels
+            pieces = iter(f.data_chunks())
         pending: list[list[NDArray[Any]]] = [[] for _ in names]
         have = [0] * len(names)
-        for chunk in f.data_chunks():
-            for k, (gname, name) in enumerate(names):
-                try:
-                    d = chunk[gname][name][:]
-                except KeyError:
-                    continue
-                if len(d):
-                    pending[k].append(np.asarray(d))
-                    have[k] += len(d)
+        while True:
+            with _read_notes(src):  # each step on its own: never across the yield below
+                chunk = next(pieces, None)
+                if chunk is not None:
+                    for k, (gname, name) in enumerate(names):
+                        try:
+                            d = chunk[gname][name][:]
+                        except KeyError:
+                            continue
+                        if len(d):
+                            pending[k].append(np.asarray(d))
+                            have[k] += len(d)
+            if chunk is None:
+                break
             while min(have) >= chunk_samples:
                 yield _take(pending, have, chunk_samples, header.dtype)
         while min(have) > 0:
