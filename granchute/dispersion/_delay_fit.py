@@ -20,7 +20,6 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from granchute.signal import _fast_len as fast_len
 from granchute.signal import _tukey
 
 __all__ = ["DelayFit", "fit_phase_delay"]
@@ -64,9 +63,9 @@ class DelayFit(NamedTuple):
 def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, *,
                        lines_hz: NDArray[np.float64], f_hi: float) -> NDArray[np.complex128]:
     """X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a, over the
-    longest 5-smooth stretch of the overlap (bins of ``numpy.fft.rfftfreq(fast_len(a.size - lag), 1 / fs_hz)``:
-    a length with a large prime factor makes the transform 5-15 times slower)."""
-    n = fast_len(a.size - lag)
+    whole overlap (bins of ``numpy.fft.rfftfreq(a.size - lag, 1 / fs_hz)``; not cut to a 5-smooth
+    length: the transform of an awkward length costs about 1 ms, and the fit keeps every sample)."""
+    n = a.size - lag
     w = (2 * np.pi / fs_hz) * np.arange(n, dtype=np.float64)
     fitted = lines_hz[lines_hz <= f_hi + 2.0]
     At = np.empty((3 + 2 * fitted.size, n))  # the design's columns as rows: contiguous to fill and to multiply
@@ -146,7 +145,7 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     if not lag < a.size // 2:
         return [None] * len(targets_hz)
     f_hi_all = float(np.max(targets_hz)) + 0.75 * f0_hz
-    f = np.fft.rfftfreq(fast_len(a.size - lag), 1.0 / fs_hz).astype(np.float64)
+    f = np.fft.rfftfreq(a.size - lag, 1.0 / fs_hz).astype(np.float64)
     df = float(f[1] - f[0])
     keep = f >= max(2 * df, 0.1 * f0_hz)
     for fl in lines_hz:
