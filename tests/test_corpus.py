@@ -185,15 +185,16 @@ def test_a_long_record_resolves_the_third_harmonic_of_a_far_pair():
         assert abs(e.phase_velocity_m_s - t["phase_velocity_m_s"][2]) < 4 * e.phase_velocity_err_m_s
 
 
-@pytest.mark.xfail(strict=True, reason="known wrong count: strongly dispersive flow (v_phi falls 24 % from "
-                                       "3 to 9 Hz), 6 s record, seed set 40: the second harmonic's fitted "
-                                       "delay is 1.9 cycles off with a 0.04-cycle error (the independent "
-                                       "reference is not confident there)")
-def test_strong_dispersion_on_a_short_record_gives_no_wrong_count():
-    base = next(c for c in CASES if c.name == "far60-dispersive")
-    case = dataclasses.replace(base, gen={**base.gen, "seed": base.gen["seed"] + 1000 * 40})
+@pytest.mark.parametrize(("name", "seed_set"), [("far60-dispersive", 40), ("far60-3s", 63), ("far60-3s", 64)])
+def test_records_that_gave_wrong_counts_give_none(name, seed_set):
+    """Reseeded records on which earlier code reported wrong counts as resolved (90 seed sets): a
+    strongly dispersive flow over 6 s, whose straight fitted delay was 1.9 cycles off with a
+    0.04-cycle error while a delay bending between the harmonics fits another count better; and 3 s
+    records, whose refused fit fell back on the integrated phase of a wrong bulk delay."""
+    base = next(c for c in CASES if c.name == name)
+    case = dataclasses.replace(base, gen={**base.gen, "seed": base.gen["seed"] + 1000 * seed_set})
     rec, tab = _analyse(case)
     t, x = rec["truth"], rec["probe_x_m"]
     for e in tab.entries:
-        if e.method == "pair" and e.delta_phase_rad is not None and e.harmonic <= 3:
-            assert abs(e.delta_phase_rad - t["wavenumber_per_m"][e.harmonic - 1] * (x[-1] - x[0])) < math.pi
+        if e.method == "pair" and e.delta_phase_rad is not None and e.harmonic <= t["sigma_per_m"].size:
+            assert abs(e.delta_phase_rad - t["wavenumber_per_m"][e.harmonic - 1] * (x[-1] - x[0])) < math.pi, e

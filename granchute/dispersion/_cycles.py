@@ -123,7 +123,7 @@ class _BroadbandPhases:
             usable = [k for k, d in enumerate(whole) if d is not None and d.quality >= MIN_FIT_QUALITY]
             halves: list[list[DelayFit | None]] = [[None] * len(whole), [None] * len(whole)]
             if usable:
-                kw["targets_hz"] = self._freqs[usable]
+                kw["targets_hz"], kw["count_lr"] = self._freqs[usable], False  # the halves only must not contradict
                 for h, c in enumerate((slice(0, n), slice(n, 2 * n))):
                     for k, d in zip(usable, fit_phase_delay(a[c], b[c], fs, **kw), strict=True):  # type: ignore[arg-type]
                         halves[h][k] = d

@@ -27,6 +27,11 @@ __all__ = ["DelayFit", "fit_phase_delay"]
 MIN_FIT_BINS = 8
 """Fewest usable bins a delay fit runs on."""
 
+MIN_FIT_QUALITY = 0.7
+"""Mean cos of the phase-delay fit's residuals below which the fit is not used (a wrong peak, or
+content that does not propagate coherently: lamp drift, detector noise); nor is its
+:attr:`DelayFit.count_lr` computed."""
+
 CURVED_MISFIT_SIGMA = 4.0
 """Misfit of the straight delay [its windows' 1σ] beyond which a delay with a curvature term is
 reported instead, when that one's is within it or half as large (a long record resolves the bend
@@ -44,6 +49,9 @@ class _Model(NamedTuple):
     misfit_rad: float
     misfit_sigma: float
     params: NDArray[np.float64]
+    weights: NDArray[np.float64]
+    """The bins' weights of the last step (inverse circular variances)."""
+    chi2_red: float
 
 
 class DelayFit(NamedTuple):
@@ -58,6 +66,10 @@ class DelayFit(NamedTuple):
     quality: float
     misfit_rad: float
     misfit_sigma: float
+    count_lr: float = math.inf
+    """2 Δ ln L of the best fit against the best with the phase delay at the target one or two cycles
+    more or less, in a linear spline through the harmonics (∞ when not computed): small when the data
+    allow another count once τ(f) may bend between the harmonics."""
 
 
 def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, *,
@@ -103,7 +115,8 @@ def _fill_line_rows(rows: NDArray[np.float64], w: NDArray[np.float64], lines_hz:
 
 def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, *, delay_s: float,
                     f0_hz: float, targets_hz: NDArray[np.float64], lines_hz: NDArray[np.float64],
-                    max_dispersion: float = 0.3, knots_hz: NDArray[np.float64] | None = None) -> list[DelayFit | None]:
+                    max_dispersion: float = 0.3, knots_hz: NDArray[np.float64] | None = None,
+                    count_lr: bool = True) -> list[DelayFit | None]:
     """Phase delay of b on a at each target frequency from a through-the-origin fit of arg(X_b X_a*).
 
     Per target f_k the bins from max(2 bins, 0.1 f0) to f_k + 0.75 f0 are used, less the bins
@@ -135,6 +148,8 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     knots_hz : ndarray, keyword-only, optional
         Knots of the spline delay [Hz] (default ``targets_hz``; give every harmonic when fitting a
         part of the record at some of them, so that the part is fitted with the same model).
+    count_lr : bool, keyword-only
+        Whether to compute :attr:`DelayFit.count_lr` (for fits of :data:`MIN_FIT_QUALITY` or more).
 
     Returns
     -------
@@ -156,12 +171,12 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     tau0 = lag / fs_hz
     knots = np.unique(np.asarray(targets_hz if knots_hz is None else knots_hz, dtype=np.float64))
     return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion,
-                     knots_hz=knots)
+                     knots_hz=knots, count_lr=count_lr)
             for fk in targets_hz]
 
 
 def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np.bool_], *, fk: float, f_hi: float,
-             tau0: float, max_dispersion: float, knots_hz: NDArray[np.float64]) -> DelayFit | None:
+             tau0: float, max_dispersion: float, knots_hz: NDArray[np.float64], count_lr: bool) -> DelayFit | None:
     """:func:`fit_phase_delay` at one target: grid search, Gauss–Newton, the phase delay and its 1σ."""
     idx = np.flatnonzero(keep & (f <= f_hi) & (np.abs(S) > 0))
     if idx.size < MIN_FIT_BINS:
@@ -208,7 +223,52 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
                 err = math.hypot(max(err, spline.err_rad), use.phase_rad - spline.phase_rad)
                 use = spline
     phase = 2 * np.pi * fk * tau0 + use.phase_rad
-    return DelayFit(float(fk), float(phase), float(err), use.quality, use.misfit_rad, use.misfit_sigma)
+    lr = (_count_lr(ff, ph, fc, lin, fk=fk, knots_hz=knots_hz, df=df) if count_lr and use.quality >= MIN_FIT_QUALITY
+          else math.inf)
+    return DelayFit(float(fk), float(phase), float(err), use.quality, use.misfit_rad, use.misfit_sigma, lr)
+
+
+def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: _Model, *, fk: float,
+              knots_hz: NDArray[np.float64], df: float) -> float:
+    """:attr:`DelayFit.count_lr`: a linear spline with knots at the band's ends, the harmonics inside it
+    and the target, fitted free; then with its value at the target held one and two cycles (1/f_k,
+    2/f_k in delay) above and below, the other knots refitted from the free ones moved by the same
+    delay, the bins keeping the free fit's weights. The smallest 2 Δ ln L, ln L = Σ w cos(residual),
+    divided by the free fit's χ²/dof when above 1.
+
+    A straight delay cannot bend where a strongly dispersive τ(f) does; it then follows the wrapped
+    phases with slips of whole cycles in the gaps around the lines, and its own error (0.04 cycles)
+    hides that a bending delay fits a count two cycles away better."""
+    inner = knots_hz[(knots_hz > ff[0] + 2 * df) & (knots_hz < ff[-1] - 2 * df)]
+    kn = np.unique(np.concatenate([[ff[0]], inner, [fk], [ff[-1]]]))
+    j = int(np.searchsorted(kn, fk))
+    B = np.column_stack([np.interp(ff, kn, e) for e in np.eye(kn.size)])
+    start = lin.params[0] + lin.params[1] * (kn - fc)
+    free = _gauss_newton(ff, ph, B, start, fk=fk, basis_at_target=np.eye(kn.size)[j])
+    w, p0 = free.weights, free.params
+    J = -2 * np.pi * ff[:, None] * B
+    best = float(np.sum(w * np.cos(ph - J @ p0)))
+    others = np.arange(kn.size) != j
+    lr = math.inf
+    for cycles in (1.0, -1.0, 2.0, -2.0):
+        held = p0[j] + cycles / fk
+        alt = _fixed_weight_fit(ph - J[:, j] * held, J[:, others], p0[others] + cycles / fk, w)
+        lr = min(lr, 2.0 * (best - alt) / max(free.chi2_red, 1.0))
+    return lr
+
+
+def _fixed_weight_fit(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.float64],
+                      w: NDArray[np.float64]) -> float:
+    """max over q of Σ w cos(ph − J q) by Gauss–Newton from q0 (weights fixed)."""
+    q = q0.astype(np.float64).copy()
+    for _ in range(8):
+        res = np.angle(np.exp(1j * (ph - J @ q)))
+        Jw = J * w[:, None]
+        step = _solve(J.T @ Jw, Jw.T @ res)
+        q += step
+        if float(np.max(np.abs(J @ step))) < 1e-3:
+            break
+    return float(np.sum(w * np.cos(ph - J @ q)))
 
 
 def _better(curved: _Model, straight: _Model) -> bool:
@@ -247,7 +307,8 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], basis: NDArr
     # the same in units of each window's own 1σ: the circular spread of its mean, √(−2 ln R)/√n
     spread = np.sqrt(-2.0 * np.log(np.clip(np.abs(z), 1e-6, 0.999999))) / math.sqrt(kern.size)
     misfit_sigma = float(np.max(np.abs(np.angle(z[coherent])) / spread[coherent])) if coherent.any() else np.inf
-    return _Model(float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p)
+    return _Model(float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p, w,
+                  chi2)
 
 
 def _solve(N: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:

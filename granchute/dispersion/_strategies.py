@@ -47,6 +47,8 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from granchute.dispersion._delay_fit import MIN_FIT_QUALITY
+
 if TYPE_CHECKING:  # pragma: no cover
     from granchute.dispersion._delay_fit import DelayFit
     from granchute.signal import CrossPhase
@@ -136,9 +138,11 @@ def _no_fits() -> tuple[list[DelayFit | None], ...] | None:
     return None
 
 
-MIN_FIT_QUALITY = 0.7
-"""Mean cos of the phase-delay fit's residuals below which the fit is not used (a wrong peak, or
-content that does not propagate coherently: lamp drift, detector noise)."""
+
+MIN_COUNT_LR = 4.0
+"""A fit is not used when another count (one or two cycles away) fits the data nearly as well once
+τ(f) may bend between the harmonics (:attr:`granchute.dispersion._delay_fit.DelayFit.count_lr` at
+or below this: 2σ)."""
 
 MAX_FIT_MISFIT_RAD = 0.5
 """Largest phase [rad] of the fit's residuals averaged over neighbouring bins: beyond it the smooth
@@ -389,8 +393,8 @@ def broadband_estimate(ctx: CycleContext) -> Estimate | None:
     est: tuple[float, float] | None
     if fitted is not None:
         est, halves_est = fitted
-    elif getattr(cp, "significance", np.inf) < MIN_SIGNIFICANCE:
-        return None
+    elif _fit_refused(ctx) or getattr(cp, "significance", np.inf) < MIN_SIGNIFICANCE:
+        return None  # content too incoherent for the fit is too incoherent for the integrated phase
     else:
         est = _theta(cp, ctx.frequency_hz)
         halves = ctx.cross_phase_halves()
@@ -422,13 +426,20 @@ def _fitted(ctx: CycleContext) -> tuple[tuple[float, float], list[tuple[float, f
 
     def one(fl: list[DelayFit | None]) -> tuple[float, float] | None:
         d = fl[k] if k < len(fl) else None
-        if d is None or not (d.quality >= MIN_FIT_QUALITY
+        if d is None or not (d.quality >= MIN_FIT_QUALITY and d.count_lr > MIN_COUNT_LR
                              and (d.misfit_rad <= MAX_FIT_MISFIT_RAD or d.misfit_sigma <= MAX_FIT_MISFIT_SIGMA)):
             return None
         return d.phase_rad, 3.0 * d.err_rad / TWO_PI
 
     whole = one(fits[0])
     return None if whole is None else (whole, [one(f) for f in fits[1:]])
+
+
+def _fit_refused(ctx: CycleContext) -> bool:
+    """Whether the whole record's phase-delay fit at this harmonic ran (enough bins) and was refused."""
+    fits = ctx.phase_delay_fits()
+    k = ctx.harmonic_index
+    return fits is not None and k < len(fits[0]) and fits[0][k] is not None and _fitted(ctx) is None
 
 
 def _theta(cp: CrossPhase, f_hz: float) -> tuple[float, float] | None:
