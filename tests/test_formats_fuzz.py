@@ -134,3 +134,11 @@ def test_corrupted_npz_gives_a_recording_or_a_recording_error(compress, data):
         rec = _must_fail_cleanly(path)
         if rec is not None and zipfile.is_zipfile(path):
             assert rec.intensity.shape[0] == rec.probe_x_m.size
+
+
+def test_a_csv_header_with_fs_hz_0_is_a_recording_error(tmp_path):
+    """Found by the fuzz test above (a cut turned ``fs_hz = 1000`` into ``fs_hz =000``): a division by zero."""
+    path = tmp_path / "m.csv"
+    path.write_text(GOOD_CSV.replace("# fs_hz = 1000", "# fs_hz =000"), encoding="utf-8")
+    with pytest.raises(RecordingError, match="fs_hz=0.0; expected a sampling rate above 0 Hz"):
+        read_recording(path)

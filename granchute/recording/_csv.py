@@ -326,6 +326,9 @@ def _check_block(block: NDArray[np.float64], start: int, path: Path, *, skip: in
 
 
 def _time_check(t: NDArray[np.float64], start: int, fs: float, t0: float, src: str) -> None:
+    if not (math.isfinite(fs) and fs > 0):
+        raise RecordingError(f"{src}: fs_hz={fs!r}; expected a sampling rate above 0 Hz; fix fs_hz in the header "
+                             f"or give --fs-hz")
     expect = t0 + (start + np.arange(t.size)) / fs
     err = np.abs(t - expect)
     tol = 0.01 / fs + 1e-12 * np.abs(expect)
