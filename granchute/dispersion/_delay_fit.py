@@ -198,9 +198,9 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
     U[:, m] = np.exp(1j * (ph[None, :] + 2 * np.pi * ff[None, :] * slopes[:, None] * (ff - fc)[None, :]))
     score = np.where(inside[None, :], np.fft.ifft(U, axis=1).real * (L / ff.size), -2.0)
     i_s, i_d = np.unravel_index(int(np.argmax(score)), score.shape)
-    best = (float(score[i_s, i_d]), float(d_grid[i_d]), float(slopes[i_s]))
-    lin = _gauss_newton(ff, ph, np.column_stack([np.ones_like(ff), ff - fc]), np.array([best[1], best[2]]),
-                        fk=fk, basis_at_target=np.array([1.0, fk - fc]))
+    lin = _gauss_newton(ff, ph, np.column_stack([np.ones_like(ff), ff - fc]),
+                        np.array([float(d_grid[i_d]), float(slopes[i_s])]), fk=fk,
+                        basis_at_target=np.array([1.0, fk - fc]))
     quad = _gauss_newton(ff, ph, np.column_stack([np.ones_like(ff), ff - fc, (ff - fc) ** 2]),
                          np.append(lin.params, 0.0), fk=fk, basis_at_target=np.array([1.0, fk - fc, (fk - fc) ** 2]))
     # the curvature term's change of the phase delay is the linear model's error (strong dispersion);
@@ -212,13 +212,10 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
         # a long record resolves more of τ(f) than a parabola follows: a linear spline with a knot at
         # each harmonic inside the band; its change of the phase delay joins the error as the
         # curvature term's did
-        inner = knots_hz[(knots_hz > ff[0] + 2 * df) & (knots_hz < ff[-1] - 2 * df)]
-        kn = np.concatenate([[ff[0]], inner, [ff[-1]]])
+        kn, B = _spline_basis(ff, knots_hz, df)
         if kn.size > 3 and kn[0] < fk < kn[-1]:
-            eye = np.eye(kn.size)
-            spline = _gauss_newton(ff, ph, np.column_stack([np.interp(ff, kn, e) for e in eye]),
-                                   lin.params[0] + lin.params[1] * (kn - fc), fk=fk,
-                                   basis_at_target=np.array([np.interp(fk, kn, e) for e in eye]))
+            spline = _gauss_newton(ff, ph, B, lin.params[0] + lin.params[1] * (kn - fc), fk=fk,
+                                   basis_at_target=np.array([np.interp(fk, kn, e) for e in np.eye(kn.size)]))
             if _better(spline, use):
                 err = math.hypot(max(err, spline.err_rad), use.phase_rad - spline.phase_rad)
                 use = spline
@@ -239,10 +236,8 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
     A straight delay cannot bend where a strongly dispersive τ(f) does; it then follows the wrapped
     phases with slips of whole cycles in the gaps around the lines, and its own error (0.04 cycles)
     hides that a bending delay fits a count two cycles away better."""
-    inner = knots_hz[(knots_hz > ff[0] + 2 * df) & (knots_hz < ff[-1] - 2 * df)]
-    kn = np.unique(np.concatenate([[ff[0]], inner, [fk], [ff[-1]]]))
+    kn, B = _spline_basis(ff, knots_hz, df, also_hz=fk)
     j = int(np.searchsorted(kn, fk))
-    B = np.column_stack([np.interp(ff, kn, e) for e in np.eye(kn.size)])
     start = lin.params[0] + lin.params[1] * (kn - fc)
     free = _gauss_newton(ff, ph, B, start, fk=fk, basis_at_target=np.eye(kn.size)[j])
     w, p0 = free.weights, free.params
@@ -255,6 +250,15 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
         alt = _fixed_weight_fit(ph - J[:, j] * held, J[:, others], p0[others] + cycles / fk, w)
         lr = min(lr, 2.0 * (best - alt) / max(free.chi2_red, 1.0))
     return lr
+
+
+def _spline_basis(ff: NDArray[np.float64], knots_hz: NDArray[np.float64], df: float, *,
+                  also_hz: float | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Knots [Hz] (the band's ends, the harmonics more than 2 bins inside it, and ``also_hz``) and the
+    hat functions of a linear spline through them at the bins ``ff`` (shape (bins, knots))."""
+    inner = knots_hz[(knots_hz > ff[0] + 2 * df) & (knots_hz < ff[-1] - 2 * df)]
+    kn = np.unique(np.concatenate([[ff[0]], inner, [] if also_hz is None else [also_hz], [ff[-1]]]))
+    return kn, np.column_stack([np.interp(ff, kn, e) for e in np.eye(kn.size)])
 
 
 def _fixed_weight_fit(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.float64],

@@ -138,7 +138,6 @@ def _no_fits() -> tuple[list[DelayFit | None], ...] | None:
     return None
 
 
-
 MIN_COUNT_LR = 4.0
 """A fit is not used when another count (one or two cycles away) fits the data nearly as well once
 τ(f) may bend between the harmonics (:attr:`granchute.dispersion._delay_fit.DelayFit.count_lr` at
@@ -393,7 +392,7 @@ def broadband_estimate(ctx: CycleContext) -> Estimate | None:
     est: tuple[float, float] | None
     if fitted is not None:
         est, halves_est = fitted
-    elif _fit_refused(ctx) or getattr(cp, "significance", np.inf) < MIN_SIGNIFICANCE:
+    elif _fit_ran(ctx) or getattr(cp, "significance", np.inf) < MIN_SIGNIFICANCE:
         return None  # content too incoherent for the fit is too incoherent for the integrated phase
     else:
         est = _theta(cp, ctx.frequency_hz)
@@ -435,11 +434,12 @@ def _fitted(ctx: CycleContext) -> tuple[tuple[float, float], list[tuple[float, f
     return None if whole is None else (whole, [one(f) for f in fits[1:]])
 
 
-def _fit_refused(ctx: CycleContext) -> bool:
-    """Whether the whole record's phase-delay fit at this harmonic ran (enough bins) and was refused."""
+def _fit_ran(ctx: CycleContext) -> bool:
+    """Whether the whole record's phase-delay fit at this harmonic ran (enough bins); where
+    :func:`_fitted` gave None, it was refused."""
     fits = ctx.phase_delay_fits()
     k = ctx.harmonic_index
-    return fits is not None and k < len(fits[0]) and fits[0][k] is not None and _fitted(ctx) is None
+    return fits is not None and k < len(fits[0]) and fits[0][k] is not None
 
 
 def _theta(cp: CrossPhase, f_hz: float) -> tuple[float, float] | None:

@@ -121,7 +121,7 @@ def _index_or_name(token: str, names: list[str]) -> int | None:
 def tdms_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any]) -> Layout:
     """Probe channels of a TDMS file: ``--channels`` names (``group/channel`` when ambiguous), else the one group."""
     tdms: Any = require("nptdms", extra="io", feature="reading TDMS recordings")
-    from granchute.recording._tdms import _kind, _read_notes, channel_metadata, iter_tdms_chunks
+    from granchute.recording._tdms import _read_notes, _require_numbers, channel_metadata, iter_tdms_chunks
 
     with _read_notes(src):
         try:
@@ -138,10 +138,7 @@ def tdms_layout(path: Path, src: str, sel: Selection, overrides: dict[str, Any])
             picked = [(groups[0], c) for c in groups[0].channels()]
         else:
             picked = [_tdms_channel(tok, everything, src, listing) for tok in sel.channels]
-        for _, c in picked:
-            if np.dtype(c.dtype).kind not in "iuf":
-                raise RecordingError(f"{src}: channel {c.name!r} holds {_kind(np.dtype(c.dtype))}; expected numbers "
-                                     f"(int16 counts or float volts)")
+        _require_numbers([(c.name, c.dtype) for _, c in picked], src)
         props: dict[str, Any] = dict(f.properties)
         for g in dict.fromkeys(g for g, _ in picked):
             props.update(g.properties)

@@ -280,10 +280,7 @@ def read_tdms(path: str | Path, *, group: str | None = None, **overrides: Any) -
         g = _select_group(f, group, src)
         data, channels, _n = _tdms_metadata(g, src, overrides)
         arrays = [c[:] for c in channels]
-    for c, a in zip(channels, arrays, strict=True):
-        if a.dtype.kind not in "iuf":
-            raise RecordingError(f"{src}: channel {c.name!r} holds {_kind(a.dtype)}; expected numbers (int16 counts "
-                                 f"or float volts)")
+    _require_numbers([(c.name, a.dtype) for c, a in zip(channels, arrays, strict=True)], src)
     kinds = {a.dtype for a in arrays}
     if len(kinds) > 1:
         raise RecordingError(f"{src}: the channels have different dtypes {sorted(str(k) for k in kinds)}; "
@@ -292,9 +289,14 @@ def read_tdms(path: str | Path, *, group: str | None = None, **overrides: Any) -
     return recording_from_arrays(data, src, overrides)
 
 
-def _kind(dtype: np.dtype[Any]) -> str:
-    """What a channel of ``dtype`` holds, in words."""
-    return "text" if dtype.kind in "OSU" else f"{dtype} data"
+def _require_numbers(channels: list[tuple[str, Any]], src: str) -> None:
+    """Raise unless every (channel name, dtype) holds numbers; a channel of text is named as such."""
+    for name, dt in channels:
+        dtype = np.dtype(dt)
+        if dtype.kind not in "iuf":
+            what = "text" if dtype.kind in "OSU" else f"{dtype} data"
+            raise RecordingError(f"{src}: channel {name!r} holds {what}; expected numbers "
+                                 f"(int16 counts or float volts)")
 
 
 def read_tdms_header(path: str | Path, *, group: str | None = None, **overrides: Any) -> RecordingHeader:
@@ -308,10 +310,7 @@ def read_tdms_header(path: str | Path, *, group: str | None = None, **overrides:
             raise RecordingError(f"{src}: not a readable TDMS file (truncated or corrupt?): {exc}") from exc
         g = _select_group(f, group, src)
         data, channels, n = _tdms_metadata(g, src, overrides)
-    for c in channels:
-        if np.dtype(c.dtype).kind not in "iuf":
-            raise RecordingError(f"{src}: channel {c.name!r} holds {_kind(np.dtype(c.dtype))}; expected numbers "
-                                 f"(int16 counts or float volts)")
+    _require_numbers([(c.name, c.dtype) for c in channels], src)
     dtype = np.dtype(channels[0].dtype) if channels else np.dtype(np.float64)
     return RecordingHeader.from_fields(len(channels), n, dtype, ".tdms", data, src=src, overrides=overrides)
 
