@@ -239,17 +239,15 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
     kn, B = _spline_basis(ff, knots_hz, df, also_hz=fk)
     j = int(np.searchsorted(kn, fk))
     start = lin.params[0] + lin.params[1] * (kn - fc)
-    free = _gauss_newton(ff, ph, B, start, fk=fk, basis_at_target=np.eye(kn.size)[j])
+    free = _gauss_newton(ff, ph, B, start, fk=fk, basis_at_target=np.eye(kn.size)[j], full=False)
     w, p0 = free.weights, free.params
     J = -2 * np.pi * ff[:, None] * B
     best = float(np.sum(w * np.cos(ph - J @ p0)))
     others = np.arange(kn.size) != j
-    lr = math.inf
-    for cycles in (1.0, -1.0, 2.0, -2.0):
-        held = p0[j] + cycles / fk
-        alt = _fixed_weight_fit(ph - J[:, j] * held, J[:, others], p0[others] + cycles / fk, w)
-        lr = min(lr, 2.0 * (best - alt) / max(free.chi2_red, 1.0))
-    return lr
+    shifts = np.array([1.0, -1.0, 2.0, -2.0]) / fk
+    held = ph[None, :] - (p0[j] + shifts)[:, None] * J[None, :, j]
+    alt = _fixed_weight_fits(held, J[:, others], p0[others][None, :] + shifts[:, None], w)
+    return float(np.min(2.0 * (best - alt))) / max(free.chi2_red, 1.0)
 
 
 def _spline_basis(ff: NDArray[np.float64], knots_hz: NDArray[np.float64], df: float, *,
@@ -258,21 +256,31 @@ def _spline_basis(ff: NDArray[np.float64], knots_hz: NDArray[np.float64], df: fl
     hat functions of a linear spline through them at the bins ``ff`` (shape (bins, knots))."""
     inner = knots_hz[(knots_hz > ff[0] + 2 * df) & (knots_hz < ff[-1] - 2 * df)]
     kn = np.unique(np.concatenate([[ff[0]], inner, [] if also_hz is None else [also_hz], [ff[-1]]]))
-    return kn, np.column_stack([np.interp(ff, kn, e) for e in np.eye(kn.size)])
+    i = np.clip(np.searchsorted(kn, ff, side="right") - 1, 0, kn.size - 2)  # the interval of each bin
+    t = (ff - kn[i]) / (kn[i + 1] - kn[i])
+    B = np.zeros((ff.size, kn.size))
+    rows = np.arange(ff.size)
+    B[rows, i] = 1.0 - t
+    B[rows, i + 1] = t
+    return kn, B
 
 
-def _fixed_weight_fit(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.float64],
-                      w: NDArray[np.float64]) -> float:
-    """max over q of Σ w cos(ph − J q) by Gauss–Newton from q0 (weights fixed)."""
+def _fixed_weight_fits(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.float64],
+                       w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """max over q of Σ w cos(ph_i − J q) for each row ph_i of ``ph`` (shape (fits, bins)), by Gauss–Newton
+    from the rows of ``q0`` with the weights fixed; a fit stops moving once converged."""
     q = q0.astype(np.float64).copy()
+    Jw = J * w[:, None]
+    N = J.T @ Jw   # the same normal matrix for every fit
+    moving = np.ones(q.shape[0], dtype=bool)
     for _ in range(8):
-        res = np.angle(np.exp(1j * (ph - J @ q)))
-        Jw = J * w[:, None]
-        step = _solve(J.T @ Jw, Jw.T @ res)
-        q += step
-        if float(np.max(np.abs(J @ step))) < 1e-3:
+        res = np.angle(np.exp(1j * (ph[moving] - q[moving] @ J.T)))
+        step = _solve(N, (res @ Jw).T).T
+        q[moving] += step
+        moving[np.flatnonzero(moving)[np.max(np.abs(step @ J.T), axis=1) < 1e-3]] = False
+        if not moving.any():
             break
-    return float(np.sum(w * np.cos(ph - J @ q)))
+    return np.asarray(np.sum(w * np.cos(ph - q @ J.T), axis=1), dtype=np.float64)
 
 
 def _better(curved: _Model, straight: _Model) -> bool:
@@ -282,41 +290,51 @@ def _better(curved: _Model, straight: _Model) -> bool:
 
 
 def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], basis: NDArray[np.float64],
-                  p0: NDArray[np.float64], *, fk: float, basis_at_target: NDArray[np.float64]) -> _Model:
+                  p0: NDArray[np.float64], *, fk: float, basis_at_target: NDArray[np.float64],
+                  full: bool = True) -> _Model:
     """The fit of the residual phase ph ≈ −2π f Σ_j p_j B_j(f) (``basis`` B at the bins, and at target fk),
     bins weighted by the inverse circular variance of their neighbours' residuals, the covariance
-    scaled by the Birge ratio when χ²/dof > 1."""
+    scaled by the Birge ratio when χ²/dof > 1. With ``full`` False only the parameters, the weights
+    and χ²/dof are filled in (the other fields NaN)."""
     p = p0.astype(np.float64).copy()
     J = -2 * np.pi * ff[:, None] * basis
     half = max(1, min(8, (ff.size - 1) // 4))
-    kern = np.ones(2 * half + 1) / (2 * half + 1)
+    kern = np.full(2 * half + 1, 1.0 / (2 * half + 1))
     for _ in range(5):
         e = np.exp(1j * (ph - J @ p))
-        R = np.clip(np.abs(np.convolve(e, kern, mode="same")), 1e-3, 0.999)
-        w = 1.0 / np.clip(-2.0 * np.log(R), 1e-4, 10.0)
+        R = np.minimum(np.maximum(np.abs(np.convolve(e, kern, mode="same")), 1e-3), 0.999)
+        w = 1.0 / np.minimum(np.maximum(-2.0 * np.log(R), 1e-4), 10.0)
         Jw = J * w[:, None]
-        step = _solve(J.T @ Jw, Jw.T @ np.angle(e))  # the weighted normal equations
+        step = _solve(J.T @ Jw, np.angle(e) @ Jw)  # the weighted normal equations
         p += step
-        if float(np.max(np.abs(J @ step))) < 1e-3:  # converged: no bin's phase moves by 1e-3 rad (1.6e-4 cycle)
+        if np.abs(J @ step).max() < 1e-3:  # converged: no bin's phase moves by 1e-3 rad (1.6e-4 cycle)
             break
     e = np.exp(1j * (ph - J @ p))
     res = np.angle(e)
-    cov = np.linalg.pinv(J.T @ (J * w[:, None]))  # (Jᵀ W J)⁻¹: the weights as absolute inverse variances
     chi2 = float(np.sum(w * res**2)) / max(ff.size - p.size, 1)
+    if not full:
+        nan = math.nan
+        return _Model(nan, nan, nan, nan, nan, p, w, chi2)
     g = 2 * np.pi * fk * basis_at_target
-    var = float(g @ cov @ g) * max(chi2, 1.0)
+    # gᵀ (Jᵀ W J)⁻¹ g: the weights as absolute inverse variances
+    var = float(g @ _solve(J.T @ (J * w[:, None]), g)) * max(chi2, 1.0)
     z = np.convolve(e, kern, mode="same")
-    coherent = np.abs(z) >= 0.5
-    misfit = float(np.max(np.abs(np.angle(z[coherent])))) if coherent.any() else math.pi
-    # the same in units of each window's own 1σ: the circular spread of its mean, √(−2 ln R)/√n
-    spread = np.sqrt(-2.0 * np.log(np.clip(np.abs(z), 1e-6, 0.999999))) / math.sqrt(kern.size)
-    misfit_sigma = float(np.max(np.abs(np.angle(z[coherent])) / spread[coherent])) if coherent.any() else np.inf
+    az = np.abs(z)
+    coherent = az >= 0.5
+    if coherent.any():
+        off = np.abs(np.angle(z[coherent]))
+        # the same in units of each window's own 1σ: the circular spread of its mean, √(−2 ln R)/√n
+        spread = np.sqrt(-2.0 * np.log(np.minimum(az[coherent], 0.999999))) / math.sqrt(kern.size)
+        misfit, misfit_sigma = float(off.max()), float((off / spread).max())
+    else:
+        misfit, misfit_sigma = math.pi, math.inf
     return _Model(float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p, w,
                   chi2)
 
 
 def _solve(N: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
-    """N x = rhs for a small symmetric N; least squares when N is singular (too few bins for a curvature)."""
+    """N x = rhs for a small symmetric N (``rhs`` a vector or one column per system); least squares when
+    N is singular (too few bins for a curvature)."""
     try:
         return np.asarray(np.linalg.solve(N, rhs), dtype=np.float64)
     except np.linalg.LinAlgError:
