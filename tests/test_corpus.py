@@ -198,3 +198,30 @@ def test_records_that_gave_wrong_counts_give_none(name, seed_set):
     for e in tab.entries:
         if e.method == "pair" and e.delta_phase_rad is not None and e.harmonic <= t["sigma_per_m"].size:
             assert abs(e.delta_phase_rad - t["wavenumber_per_m"][e.harmonic - 1] * (x[-1] - x[0])) < math.pi, e
+
+
+@pytest.mark.parametrize("seed_set", [35, 40])
+def test_the_count_check_holds_when_the_fitted_overlap_is_cut(seed_set, monkeypatch):
+    """The count check compares the counts the forced line allows, each from two starts (the free
+    fit moved, and the best straight delay through the held value): with the overlap cut to a
+    5-smooth length (0.5 % shorter: another draw of the same bins), a strongly dispersive record
+    must still give no wrong count. A check held ±1, ±2 cycles about the free fit, from the moved
+    free fit only, reports the second or third harmonic about 2 cycles off here."""
+    from granchute.dispersion import _cycles
+    from granchute.fft import fast_length_below
+
+    fit = _cycles.fit_phase_delay
+
+    def cut(a, b, fs, **kw):
+        lag = max(0, round(kw["delay_s"] * fs))
+        m = lag + fast_length_below(a.size - lag) if lag < a.size else a.size
+        return fit(a[:m], b[:m], fs, **kw)
+
+    monkeypatch.setattr(_cycles, "fit_phase_delay", cut)
+    base = next(c for c in CASES if c.name == "far60-dispersive")
+    case = dataclasses.replace(base, gen={**base.gen, "seed": base.gen["seed"] + 1000 * seed_set})
+    rec, tab = _analyse(case)
+    t, x = rec["truth"], rec["probe_x_m"]
+    for e in tab.entries:
+        if e.method == "pair" and e.delta_phase_rad is not None:
+            assert abs(e.delta_phase_rad - t["wavenumber_per_m"][e.harmonic - 1] * (x[-1] - x[0])) < math.pi, e

@@ -85,8 +85,10 @@ class _BroadbandPhases:
     """Cross-spectral phase between the reference and each probe, computed once, on first use."""
 
     def __init__(self, dh: DeltaH | ArrayLike | None, fs_hz: float | None, reference: int, *,
-                 frequency_hz: NDArray[np.float64], exclude_hz: Sequence[float], x_m: NDArray[np.float64]) -> None:
+                 frequency_hz: NDArray[np.float64], exclude_hz: Sequence[float], x_m: NDArray[np.float64],
+                 line_phase_rad: NDArray[np.float64]) -> None:
         self._dh, self._fs_hz, self._ref, self._x = dh, fs_hz, reference, x_m
+        self._line_phase = line_phase_rad  # wrapped φ_p − φ_ref of the forced lines, (n_probes, K)
         self._freqs, self._exclude = frequency_hz, exclude_hz
         self._cache: dict[int, CrossPhase | None] = {}
         self._halves: dict[int, tuple[CrossPhase, CrossPhase]] = {}
@@ -118,7 +120,7 @@ class _BroadbandPhases:
             n = a.size // 2
             kw = {"delay_s": cp.delay_s, "f0_hz": float(self._freqs[0]), "targets_hz": self._freqs,
                   "lines_hz": np.asarray(self._lines(), dtype=np.float64), "knots_hz": self._freqs}
-            whole = fit_phase_delay(a, b, fs, **kw)  # type: ignore[arg-type]
+            whole = fit_phase_delay(a, b, fs, line_phase_rad=self._line_phase[p], **kw)  # type: ignore[arg-type]
             # each half is fitted only at the harmonics whose whole-record fit is usable
             usable = [k for k, d in enumerate(whole) if d is not None and d.quality >= MIN_FIT_QUALITY]
             halves: list[list[DelayFit | None]] = [[None] * len(whole), [None] * len(whole)]
@@ -403,12 +405,14 @@ def resolve_cycles(
     marg[ref] = np.inf
     resolved = phase.view()
     resolved.flags.writeable = False  # the strategies see the phases fixed so far, read-only
-    broadband = _BroadbandPhases(dh, fs_hz, ref, frequency_hz=harmonics.frequency_hz, exclude_hz=exclude_hz, x_m=x)
     phi, perr = harmonics.phase_rad, harmonics.phase_err_rad
+    lines = np.array([[wrap_phase(float(phi[q, k] - phi[ref, k])) for k in range(K)] for q in range(P)])
+    broadband = _BroadbandPhases(dh, fs_hz, ref, frequency_hz=harmonics.frequency_hz, exclude_hz=exclude_hz, x_m=x,
+                                 line_phase_rad=lines)
     judge_ = _Resolver(rel)
     unresolved: dict[str, list[str]] = {}
     for k in range(K):
-        wrapped = np.array([wrap_phase(float(phi[q, k] - phi[ref, k])) for q in range(P)])
+        wrapped = lines[:, k]
         for p in order[1:]:
             if not (math.isfinite(phi[p, k]) and math.isfinite(phi[ref, k])):
                 continue  # a harmonic a masked fit could not determine

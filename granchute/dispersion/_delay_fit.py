@@ -39,6 +39,16 @@ of τ(f)); and of that one beyond which a linear spline with knots at the harmon
 same way."""
 
 
+MAX_DELAY_BEND = 0.3
+"""Largest |f τ'(f)| / τ(f) the count check's spline takes without a penalty, at the top of each of its
+segments: the group velocity v_g = v_φ/(1 + f τ'/τ) within 0.77–1.43 v_φ (the two differ by 20 % at
+most in a granular flow, Forterre & Pouliquen 2003, fig. 8); beyond it ln P loses
+½ (excess / (:data:`MAX_DELAY_BEND_SOFTNESS` τ₀))², τ₀ the bulk delay."""
+
+MAX_DELAY_BEND_SOFTNESS = 0.05
+"""Excess bend [f τ'/τ] that costs the count check's spline one unit of 2 ln P."""
+
+
 class _Model(NamedTuple):
     """One delay model fitted by :func:`_gauss_newton`."""
 
@@ -67,9 +77,9 @@ class DelayFit(NamedTuple):
     misfit_rad: float
     misfit_sigma: float
     count_lr: float = math.inf
-    """2 Δ ln L of the best fit against the best with the phase delay at the target one or two cycles
-    more or less, in a linear spline through the harmonics (∞ when not computed): small when the data
-    allow another count once τ(f) may bend between the harmonics."""
+    """2 Δ ln P of the count the forced line allows nearest the fit against one or two cycles more or
+    less, in a linear spline through the harmonics (∞ when not computed): small when the data allow
+    another count once τ(f) may bend between the harmonics."""
 
 
 def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, *,
@@ -116,7 +126,7 @@ def _fill_line_rows(rows: NDArray[np.float64], w: NDArray[np.float64], lines_hz:
 def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, *, delay_s: float,
                     f0_hz: float, targets_hz: NDArray[np.float64], lines_hz: NDArray[np.float64],
                     max_dispersion: float = 0.3, knots_hz: NDArray[np.float64] | None = None,
-                    count_lr: bool = True) -> list[DelayFit | None]:
+                    count_lr: bool = True, line_phase_rad: NDArray[np.float64] | None = None) -> list[DelayFit | None]:
     """Phase delay of b on a at each target frequency from a through-the-origin fit of arg(X_b X_a*).
 
     Per target f_k the bins from max(2 bins, 0.1 f0) to f_k + 0.75 f0 are used, less the bins
@@ -150,6 +160,9 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
         part of the record at some of them, so that the part is fitted with the same model).
     count_lr : bool, keyword-only
         Whether to compute :attr:`DelayFit.count_lr` (for fits of :data:`MIN_FIT_QUALITY` or more).
+    line_phase_rad : ndarray, keyword-only, optional
+        Wrapped phase difference b − a of the forced line at each target [rad] (NaN where unknown):
+        the counts :attr:`DelayFit.count_lr` compares are those the line allows.
 
     Returns
     -------
@@ -170,13 +183,15 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     S = _residual_spectrum(a, b, fs_hz, lag, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
     tau0 = lag / fs_hz
     knots = np.unique(np.asarray(targets_hz if knots_hz is None else knots_hz, dtype=np.float64))
+    lines_rad = np.full(len(targets_hz), np.nan) if line_phase_rad is None else np.asarray(line_phase_rad, dtype=float)
     return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion,
-                     knots_hz=knots, count_lr=count_lr)
-            for fk in targets_hz]
+                     knots_hz=knots, count_lr=count_lr, line_rad=float(lr))
+            for fk, lr in zip(targets_hz, lines_rad, strict=True)]
 
 
 def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np.bool_], *, fk: float, f_hi: float,
-             tau0: float, max_dispersion: float, knots_hz: NDArray[np.float64], count_lr: bool) -> DelayFit | None:
+             tau0: float, max_dispersion: float, knots_hz: NDArray[np.float64], count_lr: bool,
+             line_rad: float) -> DelayFit | None:
     """:func:`fit_phase_delay` at one target: grid search, Gauss–Newton, the phase delay and its 1σ."""
     idx = np.flatnonzero(keep & (f <= f_hi) & (np.abs(S) > 0))
     if idx.size < MIN_FIT_BINS:
@@ -220,34 +235,68 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
                 err = math.hypot(max(err, spline.err_rad), use.phase_rad - spline.phase_rad)
                 use = spline
     phase = 2 * np.pi * fk * tau0 + use.phase_rad
-    lr = (_count_lr(ff, ph, fc, lin, fk=fk, knots_hz=knots_hz, df=df) if count_lr and use.quality >= MIN_FIT_QUALITY
-          else math.inf)
+    lr = (_count_lr(ff, ph, fc, lin, fk=fk, tau0=tau0, smax=smax, line_rad=line_rad, knots_hz=knots_hz, df=df)
+          if count_lr and use.quality >= MIN_FIT_QUALITY else math.inf)
     return DelayFit(float(fk), float(phase), float(err), use.quality, use.misfit_rad, use.misfit_sigma, lr)
 
 
-def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: _Model, *, fk: float,
-              knots_hz: NDArray[np.float64], df: float) -> float:
+def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: _Model, *, fk: float, tau0: float,
+              smax: float, line_rad: float, knots_hz: NDArray[np.float64], df: float) -> float:
     """:attr:`DelayFit.count_lr`: a linear spline with knots at the band's ends, the harmonics inside it
-    and the target, fitted free; then with its value at the target held one and two cycles (1/f_k,
-    2/f_k in delay) above and below, the other knots refitted from the free ones moved by the same
-    delay, the bins keeping the free fit's weights. The smallest 2 Δ ln L, ln L = Σ w cos(residual),
-    divided by the free fit's χ²/dof when above 1.
+    and the target, fitted free (the bins' weights from that fit, divided by its χ²/dof when above 1,
+    are kept); then with its value at the target held at each count the forced line allows
+    (``line_rad`` plus whole cycles; about the free fit where the line is unknown): the nearest and
+    one and two cycles above and below, the other knots refitted for each from the better of two
+    starts (the free fit moved by the same delay, and the straight delay through the held value
+    whose slope fits best). ln P = Σ w cos(residual) less the bend penalty of :data:`MAX_DELAY_BEND`; returns the
+    nearest count's 2 Δ ln P over the best of the others.
 
     A straight delay cannot bend where a strongly dispersive τ(f) does; it then follows the wrapped
     phases with slips of whole cycles in the gaps around the lines, and its own error (0.04 cycles)
-    hides that a bending delay fits a count two cycles away better."""
+    hides that a bending delay fits a count two cycles away better. Holding the line's counts keeps
+    a fit that is off the line by a fraction of a cycle from favouring its own value; the second
+    start finds a count whose τ(f) bends away from the free fit's; the bend penalty keeps the spline
+    physical (a few bins between the lines would let a delay that bends by a whole cycle between two
+    harmonics fit about as well as the true one)."""
     kn, B = _spline_basis(ff, knots_hz, df, also_hz=fk)
     j = int(np.searchsorted(kn, fk))
-    start = lin.params[0] + lin.params[1] * (kn - fc)
-    free = _gauss_newton(ff, ph, B, start, fk=fk, basis_at_target=np.eye(kn.size)[j], full=False)
-    w, p0 = free.weights, free.params
+    w = lin.weights / max(lin.chi2_red, 1.0)
     J = -2 * np.pi * ff[:, None] * B
-    best = float(np.sum(w * np.cos(ph - J @ p0)))
+    # |f τ'| ≤ b τ at the top of each segment (where f τ' is largest): rows A p + a ≤ 0 on the knots'
+    # delays, one per sign, penalised beyond 0 in units of the softness times the bulk delay (at least
+    # a tenth of a period)
+    seg = np.arange(kn.size - 1)
+    g = kn[1:] / (kn[1:] - kn[:-1])
+    A = np.zeros((2 * seg.size, kn.size))
+    for sign, rows in ((1.0, seg), (-1.0, seg + seg.size)):
+        A[rows, seg], A[rows, seg + 1] = -sign * g, sign * g - MAX_DELAY_BEND
+    a = np.full(2 * seg.size, -MAX_DELAY_BEND * tau0)
+    scale = MAX_DELAY_BEND_SOFTNESS * max(tau0, 0.1 / fk)
+    p0 = lin.params[0] + lin.params[1] * (kn - fc)  # the straight fit at the knots
+    d_free = float(p0[j])  # its delay at the target, beyond the alignment
+    if math.isfinite(line_rad):
+        # the counts the line allows: its wrapped phase plus whole cycles, the nearest one first
+        n = round((2 * np.pi * fk * (tau0 + d_free) - line_rad) / (2 * np.pi))
+        d_n = (line_rad + 2 * np.pi * n) / (2 * np.pi * fk) - tau0
+        held = d_n + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
+    else:
+        held = d_free + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
     others = np.arange(kn.size) != j
-    shifts = np.array([1.0, -1.0, 2.0, -2.0]) / fk
-    held = ph[None, :] - (p0[j] + shifts)[:, None] * J[None, :, j]
-    alt = _fixed_weight_fits(held, J[:, others], p0[others][None, :] + shifts[:, None], w)
-    return float(np.min(2.0 * (best - alt))) / max(free.chi2_red, 1.0)
+    Ao, a_held = A[:, others] / scale, (a[None, :] + held[:, None] * A[None, :, j]) / scale
+    ph_held = ph[None, :] - held[:, None] * J[None, :, j]
+    # two starts per count, the better one refined: the free fit moved by the same delay everywhere,
+    # and the straight delay through the held value whose slope (within twice the grid search's)
+    # fits best, for a count whose τ(f) bends away from the free fit's
+    slopes = np.linspace(-2 * smax, 2 * smax, 49)
+    arg = ph + 2 * np.pi * ff * (held[:, None, None] + slopes[None, :, None] * (ff - fk))
+    s_best = slopes[np.argmax(np.sum(w * np.cos(arg), axis=2), axis=1)]
+    moved = p0[others][None, :] + (held - d_free)[:, None]
+    straight = held[:, None] + s_best[:, None] * (kn[others] - fk)[None, :]
+    Jo = J[:, others]
+    take = _objective(ph_held, Jo, straight, w, A=Ao, a=a_held) > _objective(ph_held, Jo, moved, w, A=Ao, a=a_held)
+    _, lnp = _fixed_weight_fits(ph_held, Jo, np.where(take[:, None], straight, moved), w, A=Ao, a=a_held)
+    best, alt = lnp[0], lnp[1:]
+    return float(np.min(2.0 * (best - alt)))
 
 
 def _spline_basis(ff: NDArray[np.float64], knots_hz: NDArray[np.float64], df: float, *,
@@ -266,21 +315,41 @@ def _spline_basis(ff: NDArray[np.float64], knots_hz: NDArray[np.float64], df: fl
 
 
 def _fixed_weight_fits(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.float64],
-                       w: NDArray[np.float64]) -> NDArray[np.float64]:
-    """max over q of Σ w cos(ph_i − J q) for each row ph_i of ``ph`` (shape (fits, bins)), by Gauss–Newton
-    from the rows of ``q0`` with the weights fixed; a fit stops moving once converged."""
+                       w: NDArray[np.float64], *, A: NDArray[np.float64],
+                       a: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """max over q of Σ w cos(ph_i − J q) − ½ Σ max(A q + a_i, 0)² for each row ph_i of ``ph`` (shape
+    (fits, bins)) and a_i of ``a`` (shape (fits, penalties)), by Gauss–Newton from the rows of ``q0``,
+    the weights fixed; a fit stops moving once converged. Returns the maximising q and the maxima
+    (shapes (fits, params), (fits,))."""
     q = q0.astype(np.float64).copy()
     Jw = J * w[:, None]
-    N = J.T @ Jw   # the same normal matrix for every fit
+    N0 = J.T @ Jw   # the data's part of the normal matrix, the same for every fit
     moving = np.ones(q.shape[0], dtype=bool)
     for _ in range(8):
         res = np.angle(np.exp(1j * (ph[moving] - q[moving] @ J.T)))
-        step = _solve(N, (res @ Jw).T).T
+        c = np.maximum(q[moving] @ A.T + a[moving], 0.0)  # the penalties beyond their bound
+        N = N0[None] + np.einsum("fs,si,sj->fij", (c > 0).astype(np.float64), A, A)
+        step = _solve_each(N, res @ Jw - c @ A)
         q[moving] += step
         moving[np.flatnonzero(moving)[np.max(np.abs(step @ J.T), axis=1) < 1e-3]] = False
         if not moving.any():
             break
-    return np.asarray(np.sum(w * np.cos(ph - q @ J.T), axis=1), dtype=np.float64)
+    return q, _objective(ph, J, q, w, A=A, a=a)
+
+
+def _objective(ph: NDArray[np.float64], J: NDArray[np.float64], q: NDArray[np.float64], w: NDArray[np.float64], *,
+               A: NDArray[np.float64], a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Σ w cos(ph_i − J q_i) − ½ Σ max(A q_i + a_i, 0)² of each row i (the objective of :func:`_fixed_weight_fits`)."""
+    c = np.maximum(np.einsum("fk,sk->fs", q, A) + a, 0.0)
+    return np.asarray(np.sum(w * np.cos(ph - q @ J.T), axis=1) - 0.5 * np.sum(c**2, axis=1), dtype=np.float64)
+
+
+def _solve_each(N: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """N_i x_i = rhs_i for a stack of small symmetric N (shapes (fits, k, k), (fits, k))."""
+    try:
+        return np.asarray(np.linalg.solve(N, rhs[..., None])[..., 0], dtype=np.float64)
+    except np.linalg.LinAlgError:
+        return np.stack([_solve(n, r) for n, r in zip(N, rhs, strict=True)])
 
 
 def _better(curved: _Model, straight: _Model) -> bool:
