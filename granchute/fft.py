@@ -7,6 +7,10 @@ Only with ``_PLANNER = "FFTW_MEASURE"`` is wisdom used: process-global in FFTW, 
 ``<cache>/fftw-wisdom-<version>.txt`` and written back (atomically) when a new measured plan was
 made (``<cache>`` is :func:`granchute._runtime.cache_dir`).
 
+A transform whose shape will not recur (an overlap whose length follows a measured delay) is
+asked for with ``rfft(x, recurring=False)``: ``numpy.fft``'s pocketfft (scipy.fft's own code,
+without importing scipy.fft), no plan.
+
 Threads: the first import of pyfftw, the planning and the wisdom files are serialised by one
 lock (FFTW's planner is not thread-safe). Plans (``pyfftw.FFTW`` objects, with their input and
 output buffers) are kept per thread and per (shape, dtype) for the life of the thread, so that
@@ -181,13 +185,17 @@ def _new_plan(shape: tuple[int, ...], dtype: np.dtype[Any]) -> Any:
     return plan
 
 
-def rfft(x: NDArray[Any]) -> NDArray[np.complexfloating[Any, Any]]:
+def rfft(x: NDArray[Any], *, recurring: bool = True) -> NDArray[np.complexfloating[Any, Any]]:
     """Real FFT along the last axis, unnormalised (as ``numpy.fft.rfft``); safe from any thread.
 
     Parameters
     ----------
     x : ndarray, shape (..., n), float32 or float64
         Real input (float32 stays float32: complex64 output).
+    recurring : bool, keyword-only
+        Whether transforms of this shape recur (the records of a campaign, the blocks of a file):
+        they get a pyfftw plan. A shape that will not (an overlap set by a measured delay) is
+        transformed by ``numpy.fft`` without one: planning costs 1–5 ms, 3–30 such transforms.
 
     Returns
     -------
@@ -197,6 +205,9 @@ def rfft(x: NDArray[Any]) -> NDArray[np.complexfloating[Any, Any]]:
     x = np.asarray(x)
     if x.dtype not in (np.float32, np.float64):
         x = x.astype(np.float64)
+    if not recurring:
+        out = np.fft.rfft(x, axis=-1)
+        return out.astype(np.complex64) if x.dtype == np.float32 else out
     if _pyfftw() is None:
         import scipy.fft
 

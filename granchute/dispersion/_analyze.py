@@ -220,5 +220,6 @@ def analyze_file(path: str, *, chunk_samples: int = 1 << 20, **options: Any) -> 
     overrides = {k: v for k, v in options.items() if v is not None}
     header = read_header(path, **overrides)
     meta = header.meta.with_overrides(source=str(path))
-    blocks = (blk for _, blk in iter_chunks(path, chunk_samples=chunk_samples, **overrides))
+    blocks = (blk for _, blk in iter_chunks(path, chunk_samples=chunk_samples, header=header,
+                                             **overrides))
     return analyze_recording(meta, chunks=blocks, chunk_samples=chunk_samples, **opts)

@@ -20,6 +20,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from granchute import fft as _fft
 from granchute.signal import _tukey
 
 __all__ = ["DelayFit", "fit_phase_delay"]
@@ -98,7 +99,7 @@ def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     ab = np.stack([a[:n], b[lag:lag + n]])
     # normal equations: a few well-conditioned columns (trend on [-1, 1], lines at least a bin apart)
     r = ab - np.linalg.lstsq(At @ At.T, At @ ab.T, rcond=None)[0].T @ At
-    X = np.fft.rfft(r * _tukey(n, 0.1), axis=1)
+    X = _fft.rfft(r * _tukey(n, 0.1), recurring=False)
     return (X[1] * np.conj(X[0])).astype(np.complex128)
 
 
@@ -243,19 +244,19 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
 def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: _Model, *, fk: float, tau0: float,
               smax: float, line_rad: float, knots_hz: NDArray[np.float64], df: float) -> float:
     """:attr:`DelayFit.count_lr`: a linear spline with knots at the band's ends, the harmonics inside it
-    and the target, fitted free (the bins' weights from that fit, divided by its χ²/dof when above 1,
-    are kept); then with its value at the target held at each count the forced line allows
-    (``line_rad`` plus whole cycles; about the free fit where the line is unknown): the nearest and
-    one and two cycles above and below, the other knots refitted for each from the better of two
-    starts (the free fit moved by the same delay, and the straight delay through the held value
-    whose slope fits best). ln P = Σ w cos(residual) less the bend penalty of :data:`MAX_DELAY_BEND`; returns the
+    and the target, its value at the target held at each count the forced line allows (``line_rad``
+    plus whole cycles; about the straight fit where the line is unknown): the one nearest the straight
+    fit and one and two cycles above and below; the other knots refitted for each from the better of
+    two starts (the straight fit moved by the same delay, and the straight delay through the held
+    value whose slope fits best), the bins at the straight fit's weights (divided by its χ²/dof when
+    above 1). ln P = Σ w cos(residual) less the bend penalty of :data:`MAX_DELAY_BEND`; returns the
     nearest count's 2 Δ ln P over the best of the others.
 
     A straight delay cannot bend where a strongly dispersive τ(f) does; it then follows the wrapped
     phases with slips of whole cycles in the gaps around the lines, and its own error (0.04 cycles)
     hides that a bending delay fits a count two cycles away better. Holding the line's counts keeps
     a fit that is off the line by a fraction of a cycle from favouring its own value; the second
-    start finds a count whose τ(f) bends away from the free fit's; the bend penalty keeps the spline
+    start finds a count whose τ(f) bends away from the straight fit's; the bend penalty keeps the spline
     physical (a few bins between the lines would let a delay that bends by a whole cycle between two
     harmonics fit about as well as the true one)."""
     kn, B = _spline_basis(ff, knots_hz, df, also_hz=fk)
@@ -273,24 +274,24 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
     a = np.full(2 * seg.size, -MAX_DELAY_BEND * tau0)
     scale = MAX_DELAY_BEND_SOFTNESS * max(tau0, 0.1 / fk)
     p0 = lin.params[0] + lin.params[1] * (kn - fc)  # the straight fit at the knots
-    d_free = float(p0[j])  # its delay at the target, beyond the alignment
+    d_lin = float(p0[j])  # its delay at the target, beyond the alignment
     if math.isfinite(line_rad):
         # the counts the line allows: its wrapped phase plus whole cycles, the nearest one first
-        n = round((2 * np.pi * fk * (tau0 + d_free) - line_rad) / (2 * np.pi))
+        n = round((2 * np.pi * fk * (tau0 + d_lin) - line_rad) / (2 * np.pi))
         d_n = (line_rad + 2 * np.pi * n) / (2 * np.pi * fk) - tau0
         held = d_n + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
     else:
-        held = d_free + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
+        held = d_lin + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
     others = np.arange(kn.size) != j
     Ao, a_held = A[:, others] / scale, (a[None, :] + held[:, None] * A[None, :, j]) / scale
     ph_held = ph[None, :] - held[:, None] * J[None, :, j]
-    # two starts per count, the better one refined: the free fit moved by the same delay everywhere,
+    # two starts per count, the better one refined: the straight fit moved by the same delay everywhere,
     # and the straight delay through the held value whose slope (within twice the grid search's)
-    # fits best, for a count whose τ(f) bends away from the free fit's
+    # fits best, for a count whose τ(f) bends away from the straight fit's
     slopes = np.linspace(-2 * smax, 2 * smax, 49)
     arg = ph + 2 * np.pi * ff * (held[:, None, None] + slopes[None, :, None] * (ff - fk))
     s_best = slopes[np.argmax(np.sum(w * np.cos(arg), axis=2), axis=1)]
-    moved = p0[others][None, :] + (held - d_free)[:, None]
+    moved = p0[others][None, :] + (held - d_lin)[:, None]
     straight = held[:, None] + s_best[:, None] * (kn[others] - fk)[None, :]
     Jo = J[:, others]
     take = _objective(ph_held, Jo, straight, w, A=Ao, a=a_held) > _objective(ph_held, Jo, moved, w, A=Ao, a=a_held)

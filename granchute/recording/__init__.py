@@ -215,7 +215,7 @@ def read_header(path: str | Path, **overrides: Any) -> RecordingHeader:
     return FORMATS[_suffix(path, FORMATS)].header(path, **overrides)
 
 
-def iter_chunks(path: str | Path, *, chunk_samples: int = 1 << 20,
+def iter_chunks(path: str | Path, *, chunk_samples: int = 1 << 20, header: RecordingHeader | None = None,
                 **overrides: Any) -> Iterator[tuple[int, NDArray[Any]]]:
     """Read a recording chunk by chunk, in bounded memory: ``(start_index, block)`` pairs.
 
@@ -226,6 +226,8 @@ def iter_chunks(path: str | Path, *, chunk_samples: int = 1 << 20,
     chunk_samples : int, keyword-only
         Samples per probe in each block (the last block is shorter). Default 2**20 (about 10 s
         at 100 kHz; 6 MiB for three int16 probes).
+    header : RecordingHeader, keyword-only, optional
+        The file's header as :func:`read_header` gave it with the same overrides (not read again).
     **overrides
         As in :func:`read_recording`; they change the metadata (see :func:`read_header`), not the
         samples. ``fs_hz`` is checked against a CSV ``t_s`` column.
@@ -250,7 +252,8 @@ def iter_chunks(path: str | Path, *, chunk_samples: int = 1 << 20,
     path = Path(path)
     fmt = FORMATS[_suffix(path, FORMATS)]
     tdms_opts = {"group": overrides.pop("group")} if "group" in overrides else {}
-    header = fmt.header(path, **overrides, **tdms_opts)
+    if header is None:
+        header = fmt.header(path, **overrides, **tdms_opts)
     yield from checked_blocks(str(path), header, fmt.chunks(path, header, int(chunk_samples), **tdms_opts))
 
 

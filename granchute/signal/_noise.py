@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from granchute import fft as _fft
 from granchute._numerics import weighted_least_squares
 from granchute._runtime import single_thread_blas
 from granchute.errors import OptionError, RecordingError
@@ -76,14 +77,13 @@ class NoiseSpectra:
             raise RecordingError("these NoiseSpectra hold no residuals; make them with signal.noise_spectra")
         n = self.residual.shape[1]
         nf = fast_len(max(16, n - lag))
-        # a new length per delay: pocketfft, not an FFTW plan per length (planning would dominate);
-        # numpy's, which is scipy.fft's own code (bit for bit), without importing scipy.fft (0.25 s).
+        # a new length per delay: no FFTW plan per length (planning would dominate).
         # Probe i's window [0, nf) does not depend on the delay: its spectrum is kept per (i, nf).
         key = (i, nf)
         if key not in self._spectra:
-            self._spectra[key] = np.asarray(np.fft.rfft(self.residual[i, :nf]), dtype=np.complex128)
+            self._spectra[key] = np.asarray(_fft.rfft(self.residual[i, :nf], recurring=False), dtype=np.complex128)
         X = np.stack([self._spectra[key],
-                      np.asarray(np.fft.rfft(self.residual[j, lag:lag + nf]), dtype=np.complex128)])
+                      np.asarray(_fft.rfft(self.residual[j, lag:lag + nf], recurring=False), dtype=np.complex128)])
         q, off, _ = _bins_near(X, self.frequency_hz[k:k + 1], self.reference[[i, j], k:k + 1], self.fs_hz, nf,
                                  half_hz=float(np.max(np.abs(self.offset_hz[k]))), exclude_hz=self.exclude_hz,
                                  shift=lag)
@@ -183,7 +183,6 @@ def noise_spectra(
     -------
     NoiseSpectra
     """
-    from granchute import fft as _fft
 
     if not 0 < half_width < 0.5:
         raise OptionError(f"half_width={half_width!r} must lie in (0, 0.5) (units of f0)")

@@ -192,7 +192,7 @@ def _cross_spectrum(xa: NDArray[np.float64], xb: NDArray[np.float64], band: _Ban
     ab = np.stack([xa[:n], xb[:n]], axis=1)
     coef = legendre_fit(V, ab)
     w = np.hanning(n) if window == "hann" else _tukey(n, 0.1)
-    X = _fft.rfft((ab - V @ coef).T * w)
+    X = _fft.rfft((ab - V @ coef).T * w, recurring=False)  # the overlap's length follows the delay
     S = X[0] * np.conj(X[1])
     f = np.arange(S.size) * (band.fs_hz / n)
     if band.top_hz is not None:
