@@ -24,13 +24,13 @@ from granchute.dispersion._delay_fit import DelayFit, fit_phase_delay
 from granchute.dispersion._strategies import (
     CYCLE_STRATEGIES,
     DEFAULT_SPEED_GUESS_REL_ERR,
-    MIN_FIT_QUALITY,
     CycleContext,
     CycleStrategy,
     Estimate,
     accepts,
     close_pair,
     estimate_of,
+    fit_usable,
     harmonic_chain,
     judge,
     spatial_progressive,
@@ -121,8 +121,8 @@ class _BroadbandPhases:
             kw = {"delay_s": cp.delay_s, "f0_hz": float(self._freqs[0]), "targets_hz": self._freqs,
                   "lines_hz": np.asarray(self._lines(), dtype=np.float64), "knots_hz": self._freqs}
             whole = fit_phase_delay(a, b, fs, line_phase_rad=self._line_phase[p], **kw)  # type: ignore[arg-type]
-            # each half is fitted only at the harmonics whose whole-record fit is usable
-            usable = [k for k, d in enumerate(whole) if d is not None and d.quality >= MIN_FIT_QUALITY]
+            # each half is fitted only at the harmonics whose whole-record fit is used
+            usable = [k for k, d in enumerate(whole) if d is not None and fit_usable(d)]
             halves: list[list[DelayFit | None]] = [[None] * len(whole), [None] * len(whole)]
             if usable:
                 kw["targets_hz"], kw["count_lr"] = self._freqs[usable], False  # the halves only must not contradict

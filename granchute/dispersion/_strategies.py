@@ -425,13 +425,18 @@ def _fitted(ctx: CycleContext) -> tuple[tuple[float, float], list[tuple[float, f
 
     def one(fl: list[DelayFit | None]) -> tuple[float, float] | None:
         d = fl[k] if k < len(fl) else None
-        if d is None or not (d.quality >= MIN_FIT_QUALITY and d.count_lr > MIN_COUNT_LR
-                             and (d.misfit_rad <= MAX_FIT_MISFIT_RAD or d.misfit_sigma <= MAX_FIT_MISFIT_SIGMA)):
-            return None
-        return d.phase_rad, 3.0 * d.err_rad / TWO_PI
+        return (d.phase_rad, 3.0 * d.err_rad / TWO_PI) if d is not None and fit_usable(d) else None
 
     whole = one(fits[0])
     return None if whole is None else (whole, [one(f) for f in fits[1:]])
+
+
+def fit_usable(d: DelayFit) -> bool:
+    """Whether a phase-delay fit is used: quality of :data:`MIN_FIT_QUALITY` or more, a misfit within
+    :data:`MAX_FIT_MISFIT_RAD` or :data:`MAX_FIT_MISFIT_SIGMA`, and no other count nearly as good
+    (:data:`MIN_COUNT_LR`; not computed, ∞, for a half of the record)."""
+    return (d.quality >= MIN_FIT_QUALITY and d.count_lr > MIN_COUNT_LR
+            and (d.misfit_rad <= MAX_FIT_MISFIT_RAD or d.misfit_sigma <= MAX_FIT_MISFIT_SIGMA))
 
 
 def _fit_ran(ctx: CycleContext) -> bool:
