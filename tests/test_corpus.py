@@ -201,23 +201,23 @@ def test_records_that_gave_wrong_counts_give_none(name, seed_set):
 
 
 @pytest.mark.parametrize("seed_set", [35, 40])
-def test_the_count_check_holds_when_the_fitted_overlap_is_cut(seed_set, monkeypatch):
-    """The count check compares the counts the forced line allows, each from two starts (the free
-    fit moved, and the best straight delay through the held value): with the overlap cut to a
-    5-smooth length (0.5 % shorter: another draw of the same bins), a strongly dispersive record
-    must still give no wrong count. A check held ±1, ±2 cycles about the free fit, from the moved
-    free fit only, reports the second or third harmonic about 2 cycles off here."""
+def test_the_count_check_holds_on_the_other_end_of_the_overlap(seed_set, monkeypatch):
+    """The delay fit keeps the first fast-length part of the overlap (1.6 % shorter on average);
+    fitted on its last part instead (another draw of the same bins), a strongly dispersive record
+    must still give no wrong count. The check before the line's counts were compared, from one
+    start, with a least-squares refit, reported set 40's second harmonic 1.95 cycles off on the
+    first part (and passed the whole uncut overlap only by luck: 1 of 90 sets wrong when cut)."""
     from granchute.dispersion import _cycles
     from granchute.fft import fast_length_below
 
     fit = _cycles.fit_phase_delay
 
-    def cut(a, b, fs, **kw):
+    def last_part(a, b, fs, **kw):
         lag = max(0, round(kw["delay_s"] * fs))
         m = lag + fast_length_below(a.size - lag) if lag < a.size else a.size
-        return fit(a[:m], b[:m], fs, **kw)
+        return fit(a[a.size - m:], b[b.size - m:], fs, **kw)
 
-    monkeypatch.setattr(_cycles, "fit_phase_delay", cut)
+    monkeypatch.setattr(_cycles, "fit_phase_delay", last_part)
     base = next(c for c in CASES if c.name == "far60-dispersive")
     case = dataclasses.replace(base, gen={**base.gen, "seed": base.gen["seed"] + 1000 * seed_set})
     rec, tab = _analyse(case)

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from granchute import fft as _fft
+from granchute.fft import fast_length_below
 from granchute.signal import _tukey
 
 __all__ = ["DelayFit", "fit_phase_delay"]
@@ -83,12 +84,10 @@ class DelayFit(NamedTuple):
     another count once τ(f) may bend between the harmonics."""
 
 
-def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, *,
+def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, n: int, *,
                        lines_hz: NDArray[np.float64], f_hi: float) -> NDArray[np.complex128]:
     """X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a, over the
-    whole overlap (bins of ``numpy.fft.rfftfreq(a.size - lag, 1 / fs_hz)``; not cut to a 5-smooth
-    length: the transform of an awkward length costs about 1 ms, and the fit keeps every sample)."""
-    n = a.size - lag
+    first ``n`` samples of the overlap (bins of ``numpy.fft.rfftfreq(n, 1 / fs_hz)``)."""
     w = (2 * np.pi / fs_hz) * np.arange(n, dtype=np.float64)
     fitted = lines_hz[lines_hz <= f_hi + 2.0]
     At = np.empty((3 + 2 * fitted.size, n))  # the design's columns as rows: contiguous to fill and to multiply
@@ -130,8 +129,9 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
                     count_lr: bool = True, line_phase_rad: NDArray[np.float64] | None = None) -> list[DelayFit | None]:
     """Phase delay of b on a at each target frequency from a through-the-origin fit of arg(X_b X_a*).
 
-    Per target f_k the bins from max(2 bins, 0.1 f0) to f_k + 0.75 f0 are used, less the bins
-    within max(2.5 bins, 0.13 f0) of every line of ``lines_hz``. After aligning b by the bulk delay
+    b is aligned on a by the bulk delay and the first fast (5-smooth) length of their overlap is
+    transformed. Per target f_k the bins from max(2 bins, 0.1 f0) to f_k + 0.75 f0 are used, less the
+    bins within max(2.5 bins, 0.13 f0) of every line of ``lines_hz``. After the alignment
     the residual phase −2π f (τ(f) − lag) is fitted with τ(f) = a + b (f − f_c): a grid search
     (|b| (f_max − f_min) ≤ ``max_dispersion`` a: the phase and group velocities of a granular wave
     differ by 20 % at most, Forterre & Pouliquen 2003, fig. 8), then Gauss–Newton with the bins
@@ -174,14 +174,15 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     if not lag < a.size // 2:
         return [None] * len(targets_hz)
     f_hi_all = float(np.max(targets_hz)) + 0.75 * f0_hz
-    f = np.fft.rfftfreq(a.size - lag, 1.0 / fs_hz).astype(np.float64)
+    n = fast_length_below(a.size - lag)  # the overlap cut to a fast length (1.6 % shorter on average)
+    f = np.fft.rfftfreq(n, 1.0 / fs_hz).astype(np.float64)
     df = float(f[1] - f[0])
     keep = f >= max(2 * df, 0.1 * f0_hz)
     for fl in lines_hz:
         keep &= np.abs(f - fl) > max(2.5 * df, 0.13 * f0_hz)
     if np.count_nonzero(keep & (f <= f_hi_all)) < MIN_FIT_BINS:
         return [None] * len(targets_hz)  # the overlap is too short to resolve the band between the lines
-    S = _residual_spectrum(a, b, fs_hz, lag, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
+    S = _residual_spectrum(a, b, fs_hz, lag, n, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
     tau0 = lag / fs_hz
     knots = np.unique(np.asarray(targets_hz if knots_hz is None else knots_hz, dtype=np.float64))
     lines_rad = np.full(len(targets_hz), np.nan) if line_phase_rad is None else np.asarray(line_phase_rad, dtype=float)
