@@ -204,9 +204,9 @@ def test_records_that_gave_wrong_counts_give_none(name, seed_set):
 def test_the_count_check_holds_on_the_other_end_of_the_overlap(seed_set, monkeypatch):
     """The delay fit keeps the first fast-length part of the overlap (1.6 % shorter on average);
     fitted on its last part instead (another draw of the same bins), a strongly dispersive record
-    must still give no wrong count. The check before the line's counts were compared, from one
-    start, with a least-squares refit, reported set 40's second harmonic 1.95 cycles off on the
-    first part (and passed the whole uncut overlap only by luck: 1 of 90 sets wrong when cut)."""
+    must still give no wrong count. The check before the line's counts were compared (one start, a
+    least-squares refit) reported set 40's second harmonic 2 cycles off on the first part, though
+    it gave no wrong count in 90 sets on the whole uncut overlap."""
     from granchute.dispersion import _cycles
     from granchute.fft import fast_length_below
 

@@ -253,9 +253,9 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
     two starts (the straight fit moved by the same delay, and the straight delay through the held
     value whose slope fits best), each knot then moved to its best value within one of its cycles
     and half the bulk delay (:func:`_scan_knots`: the objective has a maximum near each of a knot's
-    counts), then refined (:func:`_fixed_weight_fits`). ln P = Σ w cos(residual) less the bend penalty of
-    :data:`MAX_DELAY_BEND`; returns the
-    nearest count's 2 Δ ln P over the best of the others.
+    counts), then refined (:func:`_fixed_weight_fits`). ln P = Σ w cos(residual) less the bend
+    penalty of :data:`MAX_DELAY_BEND`; returns the nearest count's 2 Δ ln P over the best of the
+    others.
 
     A straight delay cannot bend where a strongly dispersive τ(f) does; it then follows the wrapped
     phases with slips of whole cycles in the gaps around the lines, and its own error (0.04 cycles)
@@ -285,11 +285,8 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
     if math.isfinite(line_rad):
         # the counts the line allows: its wrapped phase plus whole cycles, the one nearest the
         # reported phase delay first
-        n = round((phase_rad - line_rad) / (2 * np.pi))
-        d_n = (line_rad + 2 * np.pi * n) / (2 * np.pi * fk) - tau0
-        held = d_n + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
-    else:
-        held = phase_rad / (2 * np.pi * fk) - tau0 + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
+        phase_rad = line_rad + 2 * np.pi * round((phase_rad - line_rad) / (2 * np.pi))
+    held = phase_rad / (2 * np.pi * fk) - tau0 + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
     others = np.arange(kn.size) != j
     Ao, a_held = A[:, others] / scale, (a[None, :] + held[:, None] * A[None, :, j]) / scale
     ph_held = ph[None, :] - held[:, None] * J[None, :, j]
@@ -442,8 +439,7 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], basis: NDArr
 
 
 def _solve(N: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
-    """N x = rhs for a small symmetric N (``rhs`` a vector or one column per system); least squares when
-    N is singular (too few bins for a curvature)."""
+    """N x = rhs for a small symmetric N; least squares when N is singular (too few bins for a curvature)."""
     try:
         return np.asarray(np.linalg.solve(N, rhs), dtype=np.float64)
     except np.linalg.LinAlgError:
