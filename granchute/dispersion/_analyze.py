@@ -21,6 +21,7 @@ from granchute.signal import (
     estimate_forcing_hz,
     extract_harmonics,
     recording_to_dh,
+    refine_forcing_hz,
 )
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -30,6 +31,12 @@ __all__ = ["analyze_file", "analyze_recording"]
 
 HARMONICS_CAP = 10
 """Most harmonics analysed when their number is taken from the data (``harmonics=None``)."""
+
+FORCING_CLOCK_TOLERANCE = 2e-4
+"""Relative difference between a given forcing frequency and the record's mean one that a DAQ clock's
+error may make (a DAQ clock is good to 50–100 ppm): within it, or within 3σ of the measurement, the
+given value is kept; beyond both the record was not forced at it (a wandering forcing, a wrong value)
+and the measured one is used, with a warning."""
 
 EXTRACTION_METHODS = ("lsq", "fft")
 """Harmonic extractions of :func:`granchute.signal.extract_harmonics` (docs/signal.md)."""
@@ -54,7 +61,18 @@ def _attenuation_length(rec: Recording, warns: list[str]) -> float | None:
 def _forcing_hz(rec: Recording, dh: DeltaH, harmonics: int, warns: list[str]) -> tuple[float, str]:
     """(f0 [Hz], "given" or "estimated"): the recording's forcing frequency, else estimated from δh."""
     if rec.forcing_hz is not None:
-        return rec.forcing_hz, "given"
+        given = float(rec.forcing_hz)
+        ref = refine_forcing_hz(dh, given, harmonics=harmonics)
+        off = ref.frequency_hz - given
+        if abs(off) > max(3.0 * ref.frequency_err_hz, FORCING_CLOCK_TOLERANCE * given):
+            warns.append(f"{rec.source or 'recording'}: the forcing's mean frequency over the record, "
+                         f"{ref.frequency_hz:.6f} ± {ref.frequency_err_hz:.2g} Hz, differs from the given "
+                         f"{given:g} Hz by {off / given * 1e6:+.0f} ppm, more than a DAQ clock's error: the "
+                         f"forcing wandered or the given value is off; the harmonics and v_φ use the "
+                         f"measured frequency (give the frequency the record was forced at, or check the "
+                         f"forcing's drive)")
+            return ref.frequency_hz, "measured"
+        return given, "given"
     est = estimate_forcing_hz(dh, harmonics=harmonics)
     warns.append(f"{rec.source or 'recording'}: forcing frequency estimated from the data: "
                  f"{est.frequency_hz:.6f} ± {est.frequency_err_hz:.2g} Hz (give --forcing-hz to fix it)")

@@ -96,7 +96,8 @@ class DispersionTable:
     recording : str or None
         Source of the recording (as given).
     forcing_hz_source : str or None
-        ``"given"`` or ``"estimated"`` (by :func:`analyze_recording`).
+        ``"given"``, ``"estimated"`` (none given) or ``"measured"`` (the record's mean frequency,
+        where it contradicts the given one), by :func:`analyze_recording`.
     forcing_hz : float or None
         Forcing frequency f0 the harmonics are multiples of [Hz] (set by :func:`analyze_recording`).
     block : int or None

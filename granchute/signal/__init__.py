@@ -19,7 +19,7 @@ module per step (docs/signal.md):
 * ``_noise`` — :func:`noise_spectra`: the residual spectra next to each harmonic
   (:class:`NoiseSpectra`), for the correlated-noise errors of :mod:`granchute.dispersion`.
 * ``_forcing`` — :func:`estimate_forcing_hz`: f0 from the spectrum, refined by the phase
-  progression across cycles.
+  progression across cycles; :func:`refine_forcing_hz`: the same refinement from a given f0.
 * ``_spectra`` — :func:`power_spectrum`: power spectra averaged over segments of whole cycles
   (paper fig. 6b, d); :func:`averaged_spectrum_for_report` for a recording's figure.
 * ``_phase`` — :func:`cross_spectral_phase`: the cross-spectral phase of broadband content between
@@ -51,7 +51,7 @@ from granchute.signal._common import fast_len as _fast_len  # noqa: F401
 from granchute.signal._common import legendre_fit as _legendre_fit  # noqa: F401
 from granchute.signal._counts import DeltaH, block_response, counts_to_dh, recording_to_dh
 from granchute.signal._counts import _auto_block as _auto_block  # used by benchmarks/signal_chain.py
-from granchute.signal._forcing import ForcingEstimate, estimate_forcing_hz
+from granchute.signal._forcing import ForcingEstimate, estimate_forcing_hz, refine_forcing_hz
 from granchute.signal._harmonics import DEFAULT_METHOD, Harmonics, Method, extract_harmonics
 from granchute.signal._noise import NoiseSpectra, noise_spectra
 from granchute.signal._phase import CrossPhase, cross_spectral_phase
@@ -77,4 +77,5 @@ __all__ = [
     "noise_spectra",
     "power_spectrum",
     "recording_to_dh",
+    "refine_forcing_hz",
 ]

@@ -16,12 +16,13 @@ from numpy.typing import ArrayLike, NDArray
 from granchute.errors import RecordingError
 from granchute.signal._common import as_input, fast_len
 
-__all__ = ["ForcingEstimate", "estimate_forcing_hz"]
+__all__ = ["ForcingEstimate", "estimate_forcing_hz", "refine_forcing_hz"]
 
 _SPECTRUM_RATE_HZ = 4000.0  # block means bring δh to about this rate before the spectrum
 _ALIAS_FREE = 0.1  # lines are sought below this fraction of the block-mean rate (block-mean aliases are weak)
 _MAINS_HZ = (50.0, 60.0)  # lamp flicker: lines at its multiples need not be harmonics of f0
 _DRIFT_DEGREE = 3  # Legendre drift removed with the harmonics
+_REFINE_SAMPLES = 1 << 15  # block means a given f0 is refined on, at most
 _UNEXPLAINED = 1e-3  # line power a comb may leave unexplained (fraction of the total)
 
 
@@ -120,6 +121,53 @@ def estimate_forcing_hz(
         err = max(err, _phase_wander_err(z, w, fs_d, f0, K=K))
     return ForcingEstimate(frequency_hz=float(f0), frequency_err_hz=float(err), coarse_hz=float(coarse),
                            harmonic_orders=tuple(orders), harmonics_fitted=K)
+
+
+def refine_forcing_hz(dh: Any | ArrayLike, f0_hz: float, fs_hz: float | None = None, *, harmonics: int = 10,
+                      iterations: int = 3) -> ForcingEstimate:
+    """The forcing frequency the record holds near a given one: the refinement of
+    :func:`estimate_forcing_hz` started from ``f0_hz`` (no spectral search).
+
+    A forcing that wanders puts its lines at the record's mean frequency, not at the nominal one
+    a lab writes down; the phase delay between two probes is that of the mean frequency, so a
+    phase velocity computed with the nominal one is off by their relative difference.
+
+    Parameters
+    ----------
+    dh : DeltaH or array_like, shape (n_probes, n)
+        δh (all probes are used).
+    f0_hz : float
+        The given forcing frequency [Hz].
+    fs_hz : float, optional
+        Rate of an array ``dh`` [Hz].
+    harmonics : int, keyword-only
+        Harmonics used in the refinement, at most.
+    iterations : int, keyword-only
+        Gauss-Newton steps at full K at most.
+
+    Returns
+    -------
+    ForcingEstimate
+        With ``coarse_hz`` the given value; ``frequency_hz`` is the given value itself when the
+        record is too short to refine it (under 16 block means) or the fit leaves the line (moves
+        by more than half a bin).
+    """
+    y, fs, _, _, m, _, _, _ = as_input(dh, fs_hz, None, None)
+    duration = y.shape[1] / fs
+    # block means at about the spectrum's rate, and at most _REFINE_SAMPLES of them (bounded memory:
+    # the fit's design holds 4 + 2K columns), but at least 5 per cycle of f0
+    b = max(1, int(fs // _SPECTRUM_RATE_HZ), math.ceil(y.shape[1] / _REFINE_SAMPLES))
+    b = max(1, min(b, int(fs / (5.0 * f0_hz))))
+    z, w = _block_means(y, m, b)
+    fs_d = fs / b
+    K = max(1, min(harmonics, int(0.4 * fs_d / f0_hz)))
+    if z.shape[1] < 16 or not f0_hz < 0.4 * fs_d:
+        return ForcingEstimate(float(f0_hz), math.inf, float(f0_hz), (), 0)
+    f, err = _refine(z, w, fs_d, float(f0_hz), K=K, iterations=iterations)
+    if not abs(f - f0_hz) < 0.5 / duration:
+        return ForcingEstimate(float(f0_hz), math.inf, float(f0_hz), (), K)
+    err = max(err, _phase_wander_err(z, w, fs_d, f, K=K))
+    return ForcingEstimate(float(f), float(err), float(f0_hz), (), K)
 
 
 def _phase_wander_err(z: NDArray[np.float64], w: NDArray[np.float64], fs_d: float, f0: float, *, K: int,

@@ -1,0 +1,64 @@
+"""A given forcing frequency is checked against the record (granchute.signal.refine_forcing_hz).
+
+A forcing that wanders by ±0.5 % (the lab-like generator's ``frequency_wander_rel``) puts its lines at
+the record's mean frequency, up to 0.3 % from the nominal one the lab writes down. The phase delay
+between two probes is that of the mean frequency, so v_φ = 2π f Δx / Δφ computed with the nominal f
+was off by their relative difference: over 20 reseeded far60-wander records the RMS pull of v_φ was
+2.29, up to 6.4 (errors too small). The record's mean frequency is now measured near the given one and
+used when the two differ by more than a DAQ clock's error and 3σ.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from granchute.signal import refine_forcing_hz
+from tests.labsynth import corpus
+from tests.test_corpus import _analyse
+
+
+def _case(name, s):
+    c = next(c for c in corpus.CASES if c.name == name)
+    return dataclasses.replace(c, gen={**c.gen, "seed": c.gen["seed"] + 1000 * s})
+
+
+def _v_pulls(rec, tab):
+    t = rec["truth"]
+    return [(e.phase_velocity_m_s - t["phase_velocity_m_s"][e.harmonic - 1]) / e.phase_velocity_err_m_s
+            for e in tab.entries if e.phase_velocity_m_s is not None and e.harmonic <= t["sigma_per_m"].size]
+
+
+def test_a_wandering_forcing_gives_v_phi_within_its_errors():
+    pulls, measured = [], 0
+    for s in range(10):
+        rec, tab = _analyse(_case("far60-wander", s))
+        measured += tab.forcing_hz_source == "measured"
+        pulls += _v_pulls(rec, tab)
+        if tab.forcing_hz_source == "measured":
+            w = [w for w in tab.warnings if "mean frequency over the record" in w]
+            assert len(w) == 1 and "3 Hz" in w[0] and "ppm" in w[0], tab.warnings
+    pulls = np.array(pulls)
+    assert pulls.size >= 25 and measured >= 7, (pulls.size, measured)
+    assert np.abs(pulls).max() < 4.0, pulls
+    assert np.sqrt(np.mean(pulls**2)) < 1.5, pulls
+
+
+@pytest.mark.parametrize("name", ["far60-clock+100ppm", "far60-noise0.02", "far60-jitter"])
+def test_a_given_forcing_within_a_clock_error_is_kept(name):
+    for s in range(3):
+        _, tab = _analyse(_case(name, s))
+        assert tab.forcing_hz_source == "given" and tab.forcing_hz == 3.0, (s, tab.forcing_hz)
+
+
+def test_refine_forcing_hz_finds_the_line_near_the_given_value():
+    fs, f = 2000.0, 3.006
+    t = np.arange(int(10 * fs)) / fs
+    rng = np.random.default_rng(1)
+    y = np.vstack([1e-4 * np.cos(2 * np.pi * f * t + p) + rng.normal(0, 1e-5, t.size) for p in (0.2, 1.3)])
+    est = refine_forcing_hz(y, 3.0, fs)
+    assert abs(est.frequency_hz - f) < 4 * est.frequency_err_hz and est.frequency_err_hz < 1e-4
+    assert est.coarse_hz == 3.0
+    # a given value more than half a bin from the line: not followed (the given value, error ∞)
+    far = refine_forcing_hz(y, 3.2, fs)
+    assert far.frequency_hz == 3.2 and far.frequency_err_hz == np.inf
