@@ -291,3 +291,27 @@ def test_short_runs_in_separate_segments_are_not_joined():
     full.update(x, np.zeros(x.shape, dtype=bool))
     assert full.top[0].n_runs[0] == 0 and fast.top[0].n_runs[0] == 0
     assert fast.top[0].n_value[0] == full.top[0].n_value[0] == 4
+
+
+def test_harmonics_under_the_noise_do_not_inflate_a_clipped_probes_errors():
+    """On a probe clipped in 2 % of its samples (the lab-like generator, no ADC range) the clip band
+    masks about a quarter of every cycle; fitted with the 10 harmonics looked at, the 7 under the
+    noise trade off with the 3 above it in the gaps, and the phase errors at the clipped probe were
+    4-16 times those of the same record unclipped (2.2 and 2.9 rad off at the 3rd harmonic in two
+    of six draws). The record is now fitted again with the harmonics it holds: at most 3 times the
+    unclipped errors (2.3 at most in these draws: the gaps do cost information)."""
+    import dataclasses
+
+    from tests.labsynth import corpus
+    from tests.test_corpus import _analyse
+
+    case = next(c for c in corpus.CASES if c.name == "clipped-no-range")
+    for s in range(6):
+        clipped = dataclasses.replace(case, gen={**case.gen, "seed": case.gen["seed"] + 1000 * s})
+        plain = dataclasses.replace(clipped, gen={k: v for k, v in clipped.gen.items()
+                                                  if k not in ("clip_v", "clip_fraction")})
+        hc, hp = _analyse(clipped)[1].harmonics, _analyse(plain)[1].harmonics
+        assert hc.harmonic.size == hp.harmonic.size == 3
+        assert np.all(hc.phase_err_rad[0] < 3.0 * hp.phase_err_rad[0]), (s, hc.phase_err_rad[0], hp.phase_err_rad[0])
+        off = np.angle(np.exp(1j * (hc.phase_rad[0] - hp.phase_rad[0])))
+        assert np.all(np.abs(off) < 4.0 * hc.phase_err_rad[0]), (s, off, hc.phase_err_rad[0])

@@ -203,6 +203,11 @@ def analyze_recording(
     H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
     if harmonics is None:
         H = _above_noise(H, rec.source or "recording", warns)
+        if H.harmonic.size < K and dh.mask is not None and dh.mask.any():
+            # gaps at the same phase of every cycle (clipped crests) let the harmonics trade off: the
+            # harmonics under the noise inflate the errors of those above it, 4-16 fold in the phase
+            # at a clipped probe; the record is fitted again with the harmonics it holds
+            H = extract_harmonics(dh, f0_hz=f0, harmonics=int(H.harmonic.size), method=method)
     table = dispersion_from_probes(H, rec.probe_x_m, dh=dh if broadband else None,
                                    speed_guess_m_s=speed_guess_m_s, speed_guess_rel_err=speed_guess_rel_err,
                                    margin_min=margin_min, recording=rec.source)
