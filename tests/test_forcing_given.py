@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from granchute.signal import refine_forcing_hz
+from granchute.signal import extract_harmonics, refine_forcing_hz
 from tests.labsynth import corpus
 from tests.test_corpus import _analyse
 
@@ -55,10 +55,15 @@ def test_refine_forcing_hz_finds_the_line_near_the_given_value():
     fs, f = 2000.0, 3.006
     t = np.arange(int(10 * fs)) / fs
     rng = np.random.default_rng(1)
-    y = np.vstack([1e-4 * np.cos(2 * np.pi * f * t + p) + rng.normal(0, 1e-5, t.size) for p in (0.2, 1.3)])
-    est = refine_forcing_hz(y, 3.0, fs)
-    assert abs(est.frequency_hz - f) < 4 * est.frequency_err_hz and est.frequency_err_hz < 1e-4
-    assert est.coarse_hz == 3.0
-    # a given value more than half a bin from the line: not followed (the given value, error ∞)
-    far = refine_forcing_hz(y, 3.2, fs)
-    assert far.frequency_hz == 3.2 and far.frequency_err_hz == np.inf
+    pulls = []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        y = np.vstack([1e-4 * np.cos(2 * np.pi * f * t + p) + 3e-5 * np.cos(4 * np.pi * f * t + 2 * p)
+                       + rng.normal(0, 1e-5, t.size) for p in (0.2, 1.3)])
+        est = refine_forcing_hz(extract_harmonics(y, fs, 3.0, harmonics=3))
+        assert est.coarse_hz == 3.0 and est.frequency_err_hz < 3e-4
+        pulls.append((est.frequency_hz - f) / est.frequency_err_hz)
+    assert np.abs(pulls).max() < 4.0 and 0.3 < np.sqrt(np.mean(np.square(pulls))) < 1.5, pulls
+    # nothing above the noise: the given value, with an infinite error
+    quiet = refine_forcing_hz(extract_harmonics(rng.normal(0, 1e-5, (2, t.size)), fs, 3.0, harmonics=3))
+    assert quiet.frequency_hz == 3.0 and quiet.frequency_err_hz == np.inf

@@ -61,22 +61,27 @@ def _attenuation_length(rec: Recording, warns: list[str]) -> float | None:
 def _forcing_hz(rec: Recording, dh: DeltaH, harmonics: int, warns: list[str]) -> tuple[float, str]:
     """(f0 [Hz], "given" or "estimated"): the recording's forcing frequency, else estimated from δh."""
     if rec.forcing_hz is not None:
-        given = float(rec.forcing_hz)
-        ref = refine_forcing_hz(dh, given, harmonics=harmonics)
-        off = ref.frequency_hz - given
-        if abs(off) > max(3.0 * ref.frequency_err_hz, FORCING_CLOCK_TOLERANCE * given):
-            warns.append(f"{rec.source or 'recording'}: the forcing's mean frequency over the record, "
-                         f"{ref.frequency_hz:.6f} ± {ref.frequency_err_hz:.2g} Hz, differs from the given "
-                         f"{given:g} Hz by {off / given * 1e6:+.0f} ppm, more than a DAQ clock's error: the "
-                         f"forcing wandered or the given value is off; the harmonics and v_φ use the "
-                         f"measured frequency (give the frequency the record was forced at, or check the "
-                         f"forcing's drive)")
-            return ref.frequency_hz, "measured"
-        return given, "given"
+        return rec.forcing_hz, "given"
     est = estimate_forcing_hz(dh, harmonics=harmonics)
     warns.append(f"{rec.source or 'recording'}: forcing frequency estimated from the data: "
                  f"{est.frequency_hz:.6f} ± {est.frequency_err_hz:.2g} Hz (give --forcing-hz to fix it)")
     return est.frequency_hz, "estimated"
+
+
+def _mean_forcing_hz(H: Harmonics, src: str, warns: list[str]) -> float | None:
+    """The record's mean forcing frequency [Hz] where it contradicts the given one
+    (:data:`FORCING_CLOCK_TOLERANCE`), with a warning; else None."""
+    ref = refine_forcing_hz(H)
+    given = float(H.f0_hz)
+    off = ref.frequency_hz - given
+    if not abs(off) > max(3.0 * ref.frequency_err_hz, FORCING_CLOCK_TOLERANCE * given):
+        return None
+    warns.append(f"{src}: the forcing's mean frequency over the record, {ref.frequency_hz:.6f} ± "
+                 f"{ref.frequency_err_hz:.2g} Hz, differs from the given {given:g} Hz by "
+                 f"{off / given * 1e6:+.0f} ppm, more than a DAQ clock's error: the forcing wandered or the "
+                 f"given value is off; the harmonics and v_φ use the measured frequency (give the "
+                 f"frequency the record was forced at, or check the forcing's drive)")
+    return ref.frequency_hz
 
 
 def _harmonics_below_nyquist(rec: Recording, dh: DeltaH, f0: float, harmonics: int, warns: list[str]) -> int:
@@ -201,6 +206,11 @@ def analyze_recording(
     K = _harmonics_below_nyquist(rec, dh, f0, HARMONICS_CAP if harmonics is None else harmonics,
                                  warns if harmonics is not None else [])
     H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
+    if src == "given":
+        f_mean = _mean_forcing_hz(H, rec.source or "recording", warns)
+        if f_mean is not None:
+            f0, src = f_mean, "measured"
+            H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
     if harmonics is None:
         H = _above_noise(H, rec.source or "recording", warns)
         if H.harmonic.size < K and dh.mask is not None and dh.mask.any():

@@ -19,7 +19,8 @@ module per step (docs/signal.md):
 * ``_noise`` — :func:`noise_spectra`: the residual spectra next to each harmonic
   (:class:`NoiseSpectra`), for the correlated-noise errors of :mod:`granchute.dispersion`.
 * ``_forcing`` — :func:`estimate_forcing_hz`: f0 from the spectrum, refined by the phase
-  progression across cycles; :func:`refine_forcing_hz`: the same refinement from a given f0.
+  progression across cycles; :func:`refine_forcing_hz`: the mean frequency near a given f0 from the
+  phase progression of the extracted harmonics.
 * ``_spectra`` — :func:`power_spectrum`: power spectra averaged over segments of whole cycles
   (paper fig. 6b, d); :func:`averaged_spectrum_for_report` for a recording's figure.
 * ``_phase`` — :func:`cross_spectral_phase`: the cross-spectral phase of broadband content between

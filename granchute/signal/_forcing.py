@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from granchute.errors import RecordingError
 from granchute.signal._common import as_input, fast_len
+from granchute.signal._harmonics import Harmonics
 
 __all__ = ["ForcingEstimate", "estimate_forcing_hz", "refine_forcing_hz"]
 
@@ -22,7 +23,6 @@ _SPECTRUM_RATE_HZ = 4000.0  # block means bring δh to about this rate before th
 _ALIAS_FREE = 0.1  # lines are sought below this fraction of the block-mean rate (block-mean aliases are weak)
 _MAINS_HZ = (50.0, 60.0)  # lamp flicker: lines at its multiples need not be harmonics of f0
 _DRIFT_DEGREE = 3  # Legendre drift removed with the harmonics
-_REFINE_SAMPLES = 1 << 15  # block means a given f0 is refined on, at most
 _UNEXPLAINED = 1e-3  # line power a comb may leave unexplained (fraction of the total)
 
 
@@ -123,51 +123,64 @@ def estimate_forcing_hz(
                            harmonic_orders=tuple(orders), harmonics_fitted=K)
 
 
-def refine_forcing_hz(dh: Any | ArrayLike, f0_hz: float, fs_hz: float | None = None, *, harmonics: int = 10,
-                      iterations: int = 3) -> ForcingEstimate:
-    """The forcing frequency the record holds near a given one: the refinement of
-    :func:`estimate_forcing_hz` started from ``f0_hz`` (no spectral search).
+def refine_forcing_hz(harmonics: Harmonics, *, min_snr: float = 3.0) -> ForcingEstimate:
+    """The record's mean forcing frequency near the one its harmonics were extracted at, from the
+    phase progression of its cycle-by-cycle amplitudes.
 
-    A forcing that wanders puts its lines at the record's mean frequency, not at the nominal one
-    a lab writes down; the phase delay between two probes is that of the mean frequency, so a
-    phase velocity computed with the nominal one is off by their relative difference.
+    A forcing that wanders puts its lines at the record's mean frequency f̄, not at the nominal one
+    a lab writes down; extracted at f0, harmonic k's cycle-by-cycle phase then turns at
+    2π k (f̄ − f0) rad/s. Per probe and harmonic of amplitude ``min_snr`` σ or more, the slope of the
+    unwrapped cycle phases against time is fitted by least squares; its error comes from the
+    scatter of the phases about the line (which holds the wander within the record and coloured
+    noise). The estimate is their inverse-variance mean; its error is that of the best single one
+    (the probes see the same forcing: their errors are not independent), or their weighted spread
+    when larger (noise that turns the phases differently at each probe and harmonic).
 
     Parameters
     ----------
-    dh : DeltaH or array_like, shape (n_probes, n)
-        δh (all probes are used).
-    f0_hz : float
-        The given forcing frequency [Hz].
-    fs_hz : float, optional
-        Rate of an array ``dh`` [Hz].
-    harmonics : int, keyword-only
-        Harmonics used in the refinement, at most.
-    iterations : int, keyword-only
-        Gauss-Newton steps at full K at most.
+    harmonics : Harmonics
+        From :func:`extract_harmonics` at the given frequency (one block per cycle or more).
+    min_snr : float, keyword-only
+        Smallest amplitude over its error of a harmonic that is used.
 
     Returns
     -------
     ForcingEstimate
-        With ``coarse_hz`` the given value; ``frequency_hz`` is the given value itself when the
-        record is too short to refine it (under 16 block means) or the fit leaves the line (moves
-        by more than half a bin).
+        ``frequency_hz`` f̄ and its 1σ error [Hz], ``coarse_hz`` the frequency of the extraction;
+        the given frequency with an infinite error when no harmonic has 4 usable cycles.
     """
-    y, fs, _, _, m, _, _, _ = as_input(dh, fs_hz, None, None)
-    duration = y.shape[1] / fs
-    # block means at about the spectrum's rate, and at most _REFINE_SAMPLES of them (bounded memory:
-    # the fit's design holds 4 + 2K columns), but at least 5 per cycle of f0
-    b = max(1, int(fs // _SPECTRUM_RATE_HZ), math.ceil(y.shape[1] / _REFINE_SAMPLES))
-    b = max(1, min(b, int(fs / (5.0 * f0_hz))))
-    z, w = _block_means(y, m, b)
-    fs_d = fs / b
-    K = max(1, min(harmonics, int(0.4 * fs_d / f0_hz)))
-    if z.shape[1] < 16 or not f0_hz < 0.4 * fs_d:
-        return ForcingEstimate(float(f0_hz), math.inf, float(f0_hz), (), 0)
-    f, err = _refine(z, w, fs_d, float(f0_hz), K=K, iterations=iterations)
-    if not abs(f - f0_hz) < 0.5 / duration:
-        return ForcingEstimate(float(f0_hz), math.inf, float(f0_hz), (), K)
-    err = max(err, _phase_wander_err(z, w, fs_d, f, K=K))
-    return ForcingEstimate(float(f), float(err), float(f0_hz), (), K)
+    h = harmonics
+    f0 = float(h.f0_hz)
+    est, var, best = [], [], math.inf
+    nb = h.per_cycle.shape[1]
+    t = (np.arange(nb) + 0.5) * h.block_s
+    for (p, j), amp in np.ndenumerate(h.amplitude):
+        if not amp >= min_snr * h.amplitude_err[p, j]:
+            continue
+        c = h.per_cycle[p, :, j]
+        ok = np.isfinite(c)
+        if ok.sum() < 4:
+            continue
+        # unwrap through the increments between usable cycles (a slow drift turns little per cycle)
+        ph = np.concatenate([[0.0], np.cumsum(np.angle(c[ok][1:] * np.conj(c[ok][:-1])))])
+        tt = t[ok] - t[ok].mean()
+        slope = float(tt @ (ph - ph.mean()) / (tt @ tt))
+        res = ph - ph.mean() - slope * tt
+        se = math.sqrt(float(res @ res) / (tt.size - 2) / float(tt @ tt))
+        k = float(h.harmonic[j])
+        e = max(se, 1e-12) / (2 * np.pi * k)
+        est.append(slope / (2 * np.pi * k))
+        var.append(e**2)
+        best = min(best, e)
+    if not est:
+        return ForcingEstimate(f0, math.inf, f0, (), 0)
+    w = 1.0 / np.asarray(var)
+    e_all = np.asarray(est)
+    off = float(np.sum(w * e_all) / np.sum(w))
+    # estimates that disagree beyond their errors (noise that turns the phases, not the forcing): their
+    # weighted spread
+    spread = math.sqrt(float(np.sum(w * (e_all - off) ** 2) / np.sum(w))) if e_all.size > 1 else 0.0
+    return ForcingEstimate(f0 + off, max(best, spread), f0, (), int(h.harmonic.size))
 
 
 def _phase_wander_err(z: NDArray[np.float64], w: NDArray[np.float64], fs_d: float, f0: float, *, K: int,
