@@ -9,10 +9,13 @@ used when the two differ by more than a DAQ clock's error and 3σ.
 """
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 
+from granchute import dispersion
+from granchute.dispersion._analyze import _with_frequency_error
 from granchute.signal import extract_harmonics, refine_forcing_hz
 from tests.labsynth import corpus
 from tests.test_corpus import _analyse
@@ -67,3 +70,26 @@ def test_refine_forcing_hz_finds_the_line_near_the_given_value():
     # nothing above the noise: the given value, with an infinite error
     quiet = refine_forcing_hz(extract_harmonics(rng.normal(0, 1e-5, (2, t.size)), fs, 3.0, harmonics=3))
     assert quiet.frequency_hz == 3.0 and quiet.frequency_err_hz == np.inf
+
+
+def test_a_given_frequency_with_nothing_at_it_names_the_records_lines():
+    from tests.test_corpus import _recording
+
+    case = _case("far60-noise0.02", 0)
+    rec = corpus.build(case)
+    with pytest.warns(UserWarning):
+        tab = dispersion.analyze_recording(_recording(case, rec).with_overrides(forcing_hz=3.3))
+    w = [w for w in tab.warnings if "no harmonic of the given forcing frequency 3.3 Hz" in w]
+    assert len(w) == 1 and "lines of 2.99" in w[0] and "--forcing-hz" in w[0], tab.warnings
+    assert tab.forcing_hz == 3.3 and tab.forcing_hz_source == "given"  # the premise is the user's, and named
+
+
+def test_a_measured_or_estimated_frequency_widens_v_phi_by_its_error():
+    _, tab = _analyse(_case("far60-noise0.02", 0))
+    wide = _with_frequency_error(tab, 1e-2)
+    for e, w in zip(tab.entries, wide.entries, strict=True):
+        assert w.sigma_err_per_m == e.sigma_err_per_m
+        if e.phase_velocity_m_s is not None:
+            assert w.phase_velocity_err_m_s == pytest.approx(math.hypot(e.phase_velocity_err_m_s,
+                                                                        1e-2 * e.phase_velocity_m_s))
+    assert _with_frequency_error(tab, 0.0) is tab

@@ -58,30 +58,56 @@ def _attenuation_length(rec: Recording, warns: list[str]) -> float | None:
     return la
 
 
-def _forcing_hz(rec: Recording, dh: DeltaH, harmonics: int, warns: list[str]) -> tuple[float, str]:
-    """(f0 [Hz], "given" or "estimated"): the recording's forcing frequency, else estimated from δh."""
+def _forcing_hz(rec: Recording, dh: DeltaH, harmonics: int, warns: list[str]) -> tuple[float, str, float]:
+    """(f0 [Hz], "given" or "estimated", its 1σ [Hz]; 0 when given): the recording's forcing frequency,
+    else estimated from δh."""
     if rec.forcing_hz is not None:
-        return rec.forcing_hz, "given"
+        return rec.forcing_hz, "given", 0.0
     est = estimate_forcing_hz(dh, harmonics=harmonics)
     warns.append(f"{rec.source or 'recording'}: forcing frequency estimated from the data: "
                  f"{est.frequency_hz:.6f} ± {est.frequency_err_hz:.2g} Hz (give --forcing-hz to fix it)")
-    return est.frequency_hz, "estimated"
+    return est.frequency_hz, "estimated", est.frequency_err_hz
 
 
-def _mean_forcing_hz(H: Harmonics, src: str, warns: list[str]) -> float | None:
-    """The record's mean forcing frequency [Hz] where it contradicts the given one
-    (:data:`FORCING_CLOCK_TOLERANCE`), with a warning; else None."""
+def _mean_forcing_hz(H: Harmonics, dh: DeltaH, src: str, warns: list[str]) -> tuple[float, float] | None:
+    """(f̄, its 1σ) [Hz], the record's mean forcing frequency where it contradicts the given one
+    (:data:`FORCING_CLOCK_TOLERANCE`), with a warning; else None. When no harmonic of the given
+    frequency stands above the noise, a warning gives the frequency of the record's lines, if any."""
     ref = refine_forcing_hz(H)
     given = float(H.f0_hz)
+    if not math.isfinite(ref.frequency_err_hz):
+        try:
+            est = estimate_forcing_hz(dh, harmonics=int(H.harmonic.size))
+        except RecordingError:
+            return None  # no line anywhere: the forcing is under the noise, as the table will say
+        if abs(est.frequency_hz - given) > 3.0 * est.frequency_err_hz + 0.5 * dh.fs_hz / dh.dh.shape[1]:
+            warns.append(f"{src}: no harmonic of the given forcing frequency {given:g} Hz stands above the "
+                         f"noise, but the record holds lines of {est.frequency_hz:.6f} ± "
+                         f"{est.frequency_err_hz:.2g} Hz; the table is of the given frequency: check "
+                         f"--forcing-hz")
+        return None
     off = ref.frequency_hz - given
     if not abs(off) > max(3.0 * ref.frequency_err_hz, FORCING_CLOCK_TOLERANCE * given):
         return None
     warns.append(f"{src}: the forcing's mean frequency over the record, {ref.frequency_hz:.6f} ± "
                  f"{ref.frequency_err_hz:.2g} Hz, differs from the given {given:g} Hz by "
                  f"{off / given * 1e6:+.0f} ppm, more than a DAQ clock's error: the forcing wandered or the "
-                 f"given value is off; the harmonics and v_φ use the measured frequency (give the "
-                 f"frequency the record was forced at, or check the forcing's drive)")
-    return ref.frequency_hz
+                 f"given value is off; the harmonics and v_φ use the measured frequency, and v_φ's error "
+                 f"its uncertainty (give the frequency the record was forced at, or check the forcing's "
+                 f"drive)")
+    return ref.frequency_hz, ref.frequency_err_hz
+
+
+def _with_frequency_error(table: DispersionTable, rel_err: float) -> DispersionTable:
+    """The table with every v_φ error widened, in quadrature, by the relative error of the forcing
+    frequency (v_φ = 2π f Δx / Δφ is proportional to it)."""
+    if not rel_err > 0:
+        return table
+    entries = tuple(e if e.phase_velocity_m_s is None or e.phase_velocity_err_m_s is None
+                    else replace(e, phase_velocity_err_m_s=math.hypot(e.phase_velocity_err_m_s,
+                                                                      abs(e.phase_velocity_m_s) * rel_err))
+                    for e in table.entries)
+    return replace(table, entries=entries)
 
 
 def _harmonics_below_nyquist(rec: Recording, dh: DeltaH, f0: float, harmonics: int, warns: list[str]) -> int:
@@ -202,14 +228,14 @@ def analyze_recording(
         warnings.simplefilter("always", DataQualityWarning)
         dh = recording_to_dh(rec, chunks=chunks, block=block, chunk_samples=chunk_samples)
     warns += [str(w.message) for w in caught]
-    f0, src = _forcing_hz(rec, dh, HARMONICS_CAP if harmonics is None else harmonics, warns)
+    f0, src, f0_err = _forcing_hz(rec, dh, HARMONICS_CAP if harmonics is None else harmonics, warns)
     K = _harmonics_below_nyquist(rec, dh, f0, HARMONICS_CAP if harmonics is None else harmonics,
                                  warns if harmonics is not None else [])
     H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
     if src == "given":
-        f_mean = _mean_forcing_hz(H, rec.source or "recording", warns)
+        f_mean = _mean_forcing_hz(H, dh, rec.source or "recording", warns)
         if f_mean is not None:
-            f0, src = f_mean, "measured"
+            (f0, f0_err), src = f_mean, "measured"
             H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
     if harmonics is None:
         H = _above_noise(H, rec.source or "recording", warns)
@@ -221,6 +247,7 @@ def analyze_recording(
     table = dispersion_from_probes(H, rec.probe_x_m, dh=dh if broadband else None,
                                    speed_guess_m_s=speed_guess_m_s, speed_guess_rel_err=speed_guess_rel_err,
                                    margin_min=margin_min, recording=rec.source)
+    table = _with_frequency_error(table, f0_err / f0)
     if emit_warnings:
         for w in (*warns, *table.warnings):
             warnings.warn(w, GranchuteWarning, stacklevel=2)
