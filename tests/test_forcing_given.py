@@ -93,3 +93,44 @@ def test_a_measured_or_estimated_frequency_widens_v_phi_by_its_error():
             assert w.phase_velocity_err_m_s == pytest.approx(math.hypot(e.phase_velocity_err_m_s,
                                                                         1e-2 * e.phase_velocity_m_s))
     assert _with_frequency_error(tab, 0.0) is tab
+
+
+def _weak(rng, fs=400.0, T=60.0, a=2e-5):
+    """A line 22σ above the noise over the record but 1.6σ in each cycle, at the given frequency."""
+    t = np.arange(int(T * fs)) / fs
+    return np.vstack([a * np.cos(2 * np.pi * 3.0 * t + 0.4) + rng.normal(0, 1e-4, t.size) for _ in range(2)]), fs
+
+
+def _jitter(rng, fs=1000.0, T=60.0, jit=1.0):
+    """A strong line at the given frequency whose timing jitters by 1 rad from cycle to cycle."""
+    t = np.arange(int(T * fs)) / fs
+    cyc = np.floor(t * 3.0).astype(int)
+    dt = rng.normal(0, jit / (2 * np.pi * 3.0), cyc.max() + 1)[cyc]
+    return np.vstack([1e-4 * np.cos(2 * np.pi * 3.0 * (t - dt)) + rng.normal(0, 1e-5, t.size) for _ in range(2)]), fs
+
+
+@pytest.mark.parametrize("make", [_weak, _jitter])
+def test_cycle_phases_that_do_not_hold_on_their_own_do_not_move_a_given_frequency(make):
+    """A harmonic above the noise over the record but not in each cycle, or whose timing jitters,
+    has cycle-to-cycle increments that wrap at random: their sum walked, and a first version of the
+    check moved a right frequency in 9 of 30 and 17 of 20 such records (up to 1.5 % off)."""
+    for s in range(12):
+        y, fs = make(np.random.default_rng(s))
+        est = refine_forcing_hz(extract_harmonics(y, fs, 3.0, harmonics=1))
+        assert not abs(est.frequency_hz - 3.0) > max(3 * est.frequency_err_hz, 2e-4 * 3.0), (s, est)
+
+
+def test_an_offset_forcing_is_found_to_a_small_fraction_of_the_offset():
+    """Extracted at the nominal frequency the first slope is biased by about 1 % of the offset; the
+    analysis measures once more at the first estimate."""
+    fs, T, rel = 2000.0, 30.0, 3e-3
+    t = np.arange(int(T * fs)) / fs
+    f = 3.0 * (1 + rel)
+    for s in range(5):
+        rng = np.random.default_rng(s)
+        y0 = sum((1e-4 / k) * np.cos(2 * np.pi * k * f * t + 0.3 * k) for k in range(1, 4))
+        y = np.vstack([y0 + rng.normal(0, 1e-5, t.size) for _ in range(2)])
+        first = refine_forcing_hz(extract_harmonics(y, fs, 3.0, harmonics=3))
+        again = refine_forcing_hz(extract_harmonics(y, fs, first.frequency_hz, harmonics=3))
+        assert abs(first.frequency_hz - f) < 0.03 * rel * 3.0
+        assert abs(again.frequency_hz - f) < 4 * again.frequency_err_hz, (again, f)

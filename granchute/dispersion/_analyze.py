@@ -69,13 +69,20 @@ def _forcing_hz(rec: Recording, dh: DeltaH, harmonics: int, warns: list[str]) ->
     return est.frequency_hz, "estimated", est.frequency_err_hz
 
 
-def _mean_forcing_hz(H: Harmonics, dh: DeltaH, src: str, warns: list[str]) -> tuple[float, float] | None:
-    """(f̄, its 1σ) [Hz], the record's mean forcing frequency where it contradicts the given one
-    (:data:`FORCING_CLOCK_TOLERANCE`), with a warning; else None. When no harmonic of the given
-    frequency stands above the noise, a warning gives the frequency of the record's lines, if any."""
-    ref = refine_forcing_hz(H)
+def _checked_forcing(H: Harmonics, dh: DeltaH, *, method: Literal["lsq", "fft"], src: str,
+                     warns: list[str]) -> tuple[Harmonics, float, float] | None:
+    """(harmonics, f̄, its 1σ [Hz]) at the record's mean forcing frequency f̄ where it contradicts the
+    given one (:data:`FORCING_CLOCK_TOLERANCE`) and the lines hold more power there, with a warning;
+    else None (a warning says when the given frequency cannot be checked, or when no harmonic of
+    it stands above the noise but the record holds lines elsewhere)."""
     given = float(H.f0_hz)
+    ref = refine_forcing_hz(H)
     if not math.isfinite(ref.frequency_err_hz):
+        if np.any(H.amplitude >= 3.0 * H.amplitude_err):
+            warns.append(f"{src}: the given forcing frequency {given:g} Hz could not be checked against the "
+                         f"record: its harmonics have fewer than 4 cycles strong enough on their own and "
+                         f"without masked samples (a record of more cycles, or unclipped, would check it)")
+            return None
         try:
             est = estimate_forcing_hz(dh, harmonics=int(H.harmonic.size))
         except RecordingError:
@@ -86,16 +93,28 @@ def _mean_forcing_hz(H: Harmonics, dh: DeltaH, src: str, warns: list[str]) -> tu
                          f"{est.frequency_err_hz:.2g} Hz; the table is of the given frequency: check "
                          f"--forcing-hz")
         return None
-    off = ref.frequency_hz - given
-    if not abs(off) > max(3.0 * ref.frequency_err_hz, FORCING_CLOCK_TOLERANCE * given):
+    f, err = ref.frequency_hz, ref.frequency_err_hz
+    if not abs(f - given) > max(3.0 * err, FORCING_CLOCK_TOLERANCE * given):
         return None
-    warns.append(f"{src}: the forcing's mean frequency over the record, {ref.frequency_hz:.6f} ± "
-                 f"{ref.frequency_err_hz:.2g} Hz, differs from the given {given:g} Hz by "
-                 f"{off / given * 1e6:+.0f} ppm, more than a DAQ clock's error: the forcing wandered or the "
-                 f"given value is off; the harmonics and v_φ use the measured frequency, and v_φ's error "
-                 f"its uncertainty (give the frequency the record was forced at, or check the forcing's "
-                 f"drive)")
-    return ref.frequency_hz, ref.frequency_err_hz
+    K = min(int(H.harmonic.size), math.floor((dh.fs_hz / 2.0) / f * 0.999))  # below Nyquist at f̄ too
+    if K < 1:
+        return None
+    Hm = extract_harmonics(dh, f0_hz=f, harmonics=K, method=method)
+    # a slope made by noise (cycles under the noise, jitter) moves the extraction off the lines: the
+    # lines hold more power at the record's true frequency
+    k = min(K, int(H.harmonic.size))
+    if not np.nansum(np.abs(Hm.complex_amplitude[:, :k]) ** 2) >= np.nansum(np.abs(H.complex_amplitude[:, :k]) ** 2):
+        return None
+    again = refine_forcing_hz(Hm)  # once more from there: the first slope is biased by ~1 % of the offset
+    if math.isfinite(again.frequency_err_hz) and abs(again.frequency_hz - f) > 0.1 * again.frequency_err_hz:
+        f, err = again.frequency_hz, again.frequency_err_hz
+        Hm = extract_harmonics(dh, f0_hz=f, harmonics=K, method=method)
+    warns.append(f"{src}: the forcing's mean frequency over the record, {f:.6f} ± {err:.2g} Hz, differs from "
+                 f"the given {given:g} Hz by {(f - given) / given * 1e6:+.0f} ppm, more than a DAQ clock's "
+                 f"error: the forcing wandered or the given value is off; the harmonics and v_φ use the "
+                 f"measured frequency, and v_φ's error its uncertainty (give the frequency the record was "
+                 f"forced at, or check the forcing's drive)")
+    return Hm, f, err
 
 
 def _with_frequency_error(table: DispersionTable, rel_err: float) -> DispersionTable:
@@ -233,10 +252,10 @@ def analyze_recording(
                                  warns if harmonics is not None else [])
     H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
     if src == "given":
-        f_mean = _mean_forcing_hz(H, dh, rec.source or "recording", warns)
-        if f_mean is not None:
-            (f0, f0_err), src = f_mean, "measured"
-            H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
+        checked = _checked_forcing(H, dh, method=method, src=rec.source or "recording", warns=warns)
+        if checked is not None:
+            (H, f0, f0_err), src = checked, "measured"
+            K = int(H.harmonic.size)
     if harmonics is None:
         H = _above_noise(H, rec.source or "recording", warns)
         if H.harmonic.size < K and dh.mask is not None and dh.mask.any():

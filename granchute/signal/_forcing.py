@@ -23,6 +23,10 @@ _SPECTRUM_RATE_HZ = 4000.0  # block means bring δh to about this rate before th
 _ALIAS_FREE = 0.1  # lines are sought below this fraction of the block-mean rate (block-mean aliases are weak)
 _MAINS_HZ = (50.0, 60.0)  # lamp flicker: lines at its multiples need not be harmonics of f0
 _DRIFT_DEGREE = 3  # Legendre drift removed with the harmonics
+MIN_INCREMENT_COHERENCE = 0.9
+"""Mean resultant length of a harmonic's cycle-to-cycle phase increments below which
+:func:`refine_forcing_hz` does not use it: 0.9 is a 0.46 rad spread of the increments, 0.32 rad of
+each cycle's phase, so that no increment wraps."""
 _UNEXPLAINED = 1e-3  # line power a comb may leave unexplained (fraction of the total)
 
 
@@ -129,8 +133,10 @@ def refine_forcing_hz(harmonics: Harmonics, *, min_snr: float = 3.0) -> ForcingE
 
     A forcing that wanders puts its lines at the record's mean frequency f̄, not at the nominal one
     a lab writes down; extracted at f0, harmonic k's cycle-by-cycle phase then turns at
-    2π k (f̄ − f0) rad/s. Per probe and harmonic of amplitude ``min_snr`` σ or more, the slope of the
-    unwrapped cycle phases against time is fitted by least squares; its error comes from the
+    2π k (f̄ − f0) rad/s. Per probe and harmonic of amplitude ``min_snr`` σ or more whose cycle-to-cycle
+    phase increments are coherent (mean resultant length :data:`MIN_INCREMENT_COHERENCE` or more: the
+    cycle phases hold on their own and do not wrap at random), the slope of the unwrapped cycle phases against time is
+    fitted by least squares; its error comes from the
     scatter of the phases about the line (which holds the wander within the record and coloured
     noise). The estimate is their inverse-variance mean; its error is that of the best single one
     (the probes see the same forcing: their errors are not independent), or their weighted spread
@@ -147,7 +153,8 @@ def refine_forcing_hz(harmonics: Harmonics, *, min_snr: float = 3.0) -> ForcingE
     -------
     ForcingEstimate
         ``frequency_hz`` f̄ and its 1σ error [Hz], ``coarse_hz`` the frequency of the extraction;
-        the given frequency with an infinite error when no harmonic has 4 usable cycles.
+        the given frequency with an infinite error when no harmonic has 4 usable cycles
+        (``harmonics_fitted`` 0).
     """
     h = harmonics
     f0 = float(h.f0_hz)
@@ -161,8 +168,13 @@ def refine_forcing_hz(harmonics: Harmonics, *, min_snr: float = 3.0) -> ForcingE
         ok = np.isfinite(c)
         if ok.sum() < 4:
             continue
+        inc = c[ok][1:] * np.conj(c[ok][:-1])
+        # the cycle phases must hold on their own: a harmonic above the noise over the record can be
+        # under it in each cycle, or jitter, and its increments then wrap at random
+        if not abs(np.mean(inc / np.maximum(np.abs(inc), 1e-300))) >= MIN_INCREMENT_COHERENCE:
+            continue
         # unwrap through the increments between usable cycles (a slow drift turns little per cycle)
-        ph = np.concatenate([[0.0], np.cumsum(np.angle(c[ok][1:] * np.conj(c[ok][:-1])))])
+        ph = np.concatenate([[0.0], np.cumsum(np.angle(inc))])
         tt = t[ok] - t[ok].mean()
         slope = float(tt @ (ph - ph.mean()) / (tt @ tt))
         res = ph - ph.mean() - slope * tt
