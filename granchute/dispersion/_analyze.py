@@ -80,8 +80,9 @@ def _checked_forcing(H: Harmonics, dh: DeltaH, *, method: Literal["lsq", "fft"],
     if not math.isfinite(ref.frequency_err_hz):
         if np.any(H.amplitude >= 3.0 * H.amplitude_err):
             warns.append(f"{src}: the given forcing frequency {given:g} Hz could not be checked against the "
-                         f"record: its harmonics have fewer than 4 cycles strong enough on their own and "
-                         f"without masked samples (a record of more cycles, or unclipped, would check it)")
+                         f"record: no harmonic has 4 cycles free of masked samples whose phases stand above "
+                         f"the noise cycle by cycle; the table uses the given value (a stronger forcing, a "
+                         f"longer or unclipped record would check it)")
             return None
         try:
             est = estimate_forcing_hz(dh, harmonics=int(H.harmonic.size))
