@@ -57,7 +57,6 @@ def test_a_given_forcing_within_a_clock_error_is_kept(name):
 def test_refine_forcing_hz_finds_the_line_near_the_given_value():
     fs, f = 2000.0, 3.006
     t = np.arange(int(10 * fs)) / fs
-    rng = np.random.default_rng(1)
     pulls = []
     for seed in range(20):
         rng = np.random.default_rng(seed)

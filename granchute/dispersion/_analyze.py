@@ -97,14 +97,14 @@ def _checked_forcing(H: Harmonics, dh: DeltaH, *, method: Literal["lsq", "fft"],
     f, err = ref.frequency_hz, ref.frequency_err_hz
     if not abs(f - given) > max(3.0 * err, FORCING_CLOCK_TOLERANCE * given):
         return None
-    K = min(int(H.harmonic.size), math.floor((dh.fs_hz / 2.0) / f * 0.999))  # below Nyquist at f̄ too
-    if K < 1:
-        return None
+    try:
+        K = _harmonics_below_nyquist(src, dh, f, int(H.harmonic.size), [])  # below Nyquist at f̄ too
+    except RecordingError:
+        return None  # f̄ itself above Nyquist: the given value stands
     Hm = extract_harmonics(dh, f0_hz=f, harmonics=K, method=method)
     # a slope made by noise (cycles under the noise, jitter) moves the extraction off the lines: the
     # lines hold more power at the record's true frequency
-    k = min(K, int(H.harmonic.size))
-    if not np.nansum(np.abs(Hm.complex_amplitude[:, :k]) ** 2) >= np.nansum(np.abs(H.complex_amplitude[:, :k]) ** 2):
+    if not np.nansum(np.abs(Hm.complex_amplitude) ** 2) >= np.nansum(np.abs(H.complex_amplitude[:, :K]) ** 2):
         return None
     again = refine_forcing_hz(Hm)  # once more from there: the first slope is biased by ~1 % of the offset
     if math.isfinite(again.frequency_err_hz) and abs(again.frequency_hz - f) > 0.1 * again.frequency_err_hz:
@@ -130,16 +130,16 @@ def _with_frequency_error(table: DispersionTable, rel_err: float) -> DispersionT
     return replace(table, entries=entries)
 
 
-def _harmonics_below_nyquist(rec: Recording, dh: DeltaH, f0: float, harmonics: int, warns: list[str]) -> int:
+def _harmonics_below_nyquist(src: str, dh: DeltaH, f0: float, harmonics: int, warns: list[str]) -> int:
     """The number of harmonics of f0 to analyse: at most ``harmonics``, all below the Nyquist frequency."""
     K = int(harmonics)
     kmax = math.floor((dh.fs_hz / 2.0) / f0 * 0.999)
     if K > kmax:
-        warns.append(f"{rec.source or 'recording'}: only {kmax} harmonics of {f0:g} Hz lie below the Nyquist "
+        warns.append(f"{src}: only {kmax} harmonics of {f0:g} Hz lie below the Nyquist "
                      f"frequency {dh.fs_hz / 2:g} Hz; analysed {kmax}")
         K = kmax
     if K < 1:
-        raise RecordingError(f"{rec.source}: forcing frequency {f0:g} Hz is above the Nyquist frequency of the "
+        raise RecordingError(f"{src}: forcing frequency {f0:g} Hz is above the Nyquist frequency of the "
                              f"block-averaged signal ({dh.fs_hz / 2:g} Hz); use a shorter block")
     return K
 
@@ -249,7 +249,8 @@ def analyze_recording(
         dh = recording_to_dh(rec, chunks=chunks, block=block, chunk_samples=chunk_samples)
     warns += [str(w.message) for w in caught]
     f0, src, f0_err = _forcing_hz(rec, dh, HARMONICS_CAP if harmonics is None else harmonics, warns)
-    K = _harmonics_below_nyquist(rec, dh, f0, HARMONICS_CAP if harmonics is None else harmonics,
+    K = _harmonics_below_nyquist(rec.source or "recording", dh, f0,
+                                 HARMONICS_CAP if harmonics is None else harmonics,
                                  warns if harmonics is not None else [])
     H = extract_harmonics(dh, f0_hz=f0, harmonics=K, method=method)
     if src == "given":

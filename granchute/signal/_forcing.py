@@ -133,14 +133,15 @@ def refine_forcing_hz(harmonics: Harmonics, *, min_snr: float = 3.0) -> ForcingE
 
     A forcing that wanders puts its lines at the record's mean frequency f̄, not at the nominal one
     a lab writes down; extracted at f0, harmonic k's cycle-by-cycle phase then turns at
-    2π k (f̄ − f0) rad/s. Per probe and harmonic of amplitude ``min_snr`` σ or more whose cycle-to-cycle
-    phase increments are coherent (mean resultant length :data:`MIN_INCREMENT_COHERENCE` or more: the
-    cycle phases hold on their own and do not wrap at random), the slope of the unwrapped cycle phases against time is
-    fitted by least squares; its error comes from the
-    scatter of the phases about the line (which holds the wander within the record and coloured
-    noise). The estimate is their inverse-variance mean; its error is that of the best single one
-    (the probes see the same forcing: their errors are not independent), or their weighted spread
-    when larger (noise that turns the phases differently at each probe and harmonic).
+    2π k (f̄ − f0) rad/s. Per probe and harmonic of amplitude ``min_snr`` σ or more whose
+    cycle-to-cycle phase increments are coherent (mean resultant length
+    :data:`MIN_INCREMENT_COHERENCE` or more: the cycle phases hold on their own and do not wrap at
+    random), the slope of the unwrapped cycle phases against time is fitted by least squares; its
+    error comes from the scatter of the phases about the line (which holds the wander within the
+    record and coloured noise). The estimate is their inverse-variance mean; its error is that of
+    the best single one (the probes see the same forcing: their errors are not independent), or
+    their weighted spread when larger (noise that turns the phases differently at each probe and
+    harmonic).
 
     Parameters
     ----------
@@ -152,13 +153,13 @@ def refine_forcing_hz(harmonics: Harmonics, *, min_snr: float = 3.0) -> ForcingE
     Returns
     -------
     ForcingEstimate
-        ``frequency_hz`` f̄ and its 1σ error [Hz], ``coarse_hz`` the frequency of the extraction;
-        the given frequency with an infinite error when no harmonic has 4 usable cycles
-        (``harmonics_fitted`` 0).
+        ``frequency_hz`` f̄ and its 1σ error [Hz], ``coarse_hz`` the frequency of the extraction,
+        ``harmonic_orders`` the harmonics used; the given frequency with an infinite error when no
+        harmonic has 4 usable cycles (``harmonics_fitted`` 0).
     """
     h = harmonics
     f0 = float(h.f0_hz)
-    est, var, best = [], [], math.inf
+    est, var, orders = [], [], set()
     nb = h.per_cycle.shape[1]
     t = (np.arange(nb) + 0.5) * h.block_s
     for (p, j), amp in np.ndenumerate(h.amplitude):
@@ -183,7 +184,7 @@ def refine_forcing_hz(harmonics: Harmonics, *, min_snr: float = 3.0) -> ForcingE
         e = max(se, 1e-12) / (2 * np.pi * k)
         est.append(slope / (2 * np.pi * k))
         var.append(e**2)
-        best = min(best, e)
+        orders.add(int(h.harmonic[j]))
     if not est:
         return ForcingEstimate(f0, math.inf, f0, (), 0)
     w = 1.0 / np.asarray(var)
@@ -191,8 +192,9 @@ def refine_forcing_hz(harmonics: Harmonics, *, min_snr: float = 3.0) -> ForcingE
     off = float(np.sum(w * e_all) / np.sum(w))
     # estimates that disagree beyond their errors (noise that turns the phases, not the forcing): their
     # weighted spread
-    spread = math.sqrt(float(np.sum(w * (e_all - off) ** 2) / np.sum(w))) if e_all.size > 1 else 0.0
-    return ForcingEstimate(f0 + off, max(best, spread), f0, (), int(h.harmonic.size))
+    spread = math.sqrt(float(np.sum(w * (e_all - off) ** 2) / np.sum(w)))
+    best = math.sqrt(min(var))
+    return ForcingEstimate(f0 + off, max(best, spread), f0, tuple(sorted(orders)), len(orders))
 
 
 def _phase_wander_err(z: NDArray[np.float64], w: NDArray[np.float64], fs_d: float, f0: float, *, K: int,
