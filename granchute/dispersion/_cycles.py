@@ -20,7 +20,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from granchute._numerics import wrap_phase
-from granchute.dispersion._delay_fit import DelayFit, fit_phase_delay
+from granchute.dispersion._coherent_fit import fit_coherent_delay
+from granchute.dispersion._delay_fit import MIN_FIT_QUALITY, DelayFit, fit_phase_delay
 from granchute.dispersion._strategies import (
     CYCLE_STRATEGIES,
     DEFAULT_SPEED_GUESS_REL_ERR,
@@ -121,6 +122,16 @@ class _BroadbandPhases:
             kw = {"delay_s": cp.delay_s, "f0_hz": float(self._freqs[0]), "targets_hz": self._freqs,
                   "lines_hz": np.asarray(self._lines(), dtype=np.float64), "knots_hz": self._freqs}
             whole = fit_phase_delay(a, b, fs, line_phase_rad=self._line_phase[p], **kw)  # type: ignore[arg-type]
+            # where the fit of the aligned overlap is refused for its quality (content that does not
+            # travel with the flow holds many of its bins), the magnitude-weighted fit of the whole
+            # record takes its place when it is usable itself
+            refused = [k for k, d in enumerate(whole) if d is None or d.quality < MIN_FIT_QUALITY]
+            if refused:
+                coherent = fit_coherent_delay(a, b, fs, line_phase_rad=self._line_phase[p], **kw)  # type: ignore[arg-type]
+                for k in refused:
+                    c = coherent[k]
+                    if c is not None and fit_usable(c):
+                        whole[k] = c
             # each half is fitted only at the harmonics whose whole-record fit is used
             usable = [k for k, d in enumerate(whole) if d is not None and fit_usable(d)]
             halves: list[list[DelayFit | None]] = [[None] * len(whole), [None] * len(whole)]

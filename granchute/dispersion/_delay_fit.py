@@ -82,12 +82,24 @@ class DelayFit(NamedTuple):
     """2 Δ ln P of the count the forced line allows nearest the fit against one or two cycles more or
     less, in a linear spline through the harmonics (∞ when not computed): small when the data allow
     another count once τ(f) may bend between the harmonics."""
+    coherent: bool = False
+    """Whether the fit is the magnitude-weighted one of the whole record
+    (:func:`granchute.dispersion._coherent_fit.fit_coherent_delay`)."""
 
 
 def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, n: int, *,
                        lines_hz: NDArray[np.float64], f_hi: float) -> NDArray[np.complex128]:
     """X_b X_a* of the records less a quadratic trend and the forced lines, b aligned on a, over the
     first ``n`` samples of the overlap (bins of ``numpy.fft.rfftfreq(n, 1 / fs_hz)``)."""
+    X = residual_transforms(a, b, fs_hz, lag, n, lines_hz=lines_hz, f_hi=f_hi)
+    return (X[1] * np.conj(X[0])).astype(np.complex128)
+
+
+def residual_transforms(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, n: int, *,
+                        lines_hz: NDArray[np.float64], f_hi: float) -> NDArray[np.complex128]:
+    """Tapered transforms (X_a, X_b), shape (2, n // 2 + 1), of the records less a quadratic trend and
+    the forced lines up to ``f_hi`` + 2 Hz, b aligned on a by ``lag`` samples, over the first ``n``
+    samples of the overlap."""
     w = (2 * np.pi / fs_hz) * np.arange(n, dtype=np.float64)
     fitted = lines_hz[lines_hz <= f_hi + 2.0]
     At = np.empty((3 + 2 * fitted.size, n))  # the design's columns as rows: contiguous to fill and to multiply
@@ -98,8 +110,7 @@ def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     ab = np.stack([a[:n], b[lag:lag + n]])
     # normal equations: a few well-conditioned columns (trend on [-1, 1], lines at least a bin apart)
     r = ab - np.linalg.lstsq(At @ At.T, At @ ab.T, rcond=None)[0].T @ At
-    X = _fft.rfft(r * _tukey(n, 0.1), recurring=False)
-    return (X[1] * np.conj(X[0])).astype(np.complex128)
+    return np.asarray(_fft.rfft(r * _tukey(n, 0.1), recurring=False), dtype=np.complex128)
 
 
 def _fill_line_rows(rows: NDArray[np.float64], w: NDArray[np.float64], lines_hz: NDArray[np.float64]) -> None:
@@ -270,16 +281,8 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
     j = int(np.searchsorted(kn, fk))
     w = lin.weights / max(lin.chi2_red, 1.0)
     J = -2 * np.pi * ff[:, None] * B
-    # |f τ'| ≤ b τ at the top of each segment (where f τ' is largest): rows A p + a ≤ 0 on the knots'
-    # delays, one per sign, penalised beyond 0 in units of the softness times the bulk delay (at least
-    # a tenth of a period)
-    seg = np.arange(kn.size - 1)
-    g = kn[1:] / (kn[1:] - kn[:-1])
-    A = np.zeros((2 * seg.size, kn.size))
-    for sign, rows in ((1.0, seg), (-1.0, seg + seg.size)):
-        A[rows, seg], A[rows, seg + 1] = -sign * g, sign * g - MAX_DELAY_BEND
-    a = np.full(2 * seg.size, -MAX_DELAY_BEND * tau0)
     scale = MAX_DELAY_BEND_SOFTNESS * max(tau0, 0.1 / fk)
+    A, a = bend_rows(kn, tau0, scale_s=1.0)
     p0 = lin.params[0] + lin.params[1] * (kn - fc)  # the straight fit at the knots
     d_lin = float(p0[j])  # its delay at the target, beyond the alignment
     if math.isfinite(line_rad):
@@ -306,6 +309,21 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
     _, lnp = _fixed_weight_fits(ph_held, Jo, q0, w, A=Ao, a=a_held)
     best, alt = lnp[0], lnp[1:]
     return float(np.min(2.0 * (best - alt)))
+
+
+def bend_rows(kn: NDArray[np.float64], tau0: float, *, scale_s: float) -> tuple[NDArray[np.float64],
+                                                                           NDArray[np.float64]]:
+    """Rows (A, a) of the bend bound |f τ'| ≤ :data:`MAX_DELAY_BEND` τ at the top of each segment of a
+    linear spline with knots ``kn`` [Hz] (where f τ' is largest): A q + a ≤ 0 on the knots' delays q
+    beyond the bulk delay ``tau0`` [s], one row per sign, in units of ``scale_s`` [s] (beyond 0 the
+    penalty is ½ (A q + a)²)."""
+    seg = np.arange(kn.size - 1)
+    g = kn[1:] / (kn[1:] - kn[:-1])
+    A = np.zeros((2 * seg.size, kn.size))
+    for sign, rows in ((1.0, seg), (-1.0, seg + seg.size)):
+        A[rows, seg], A[rows, seg + 1] = -sign * g, sign * g - MAX_DELAY_BEND
+    a = np.full(2 * seg.size, -MAX_DELAY_BEND * tau0)
+    return A / scale_s, a / scale_s
 
 
 def _spline_basis(ff: NDArray[np.float64], knots_hz: NDArray[np.float64], df: float, *,
@@ -424,18 +442,24 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], basis: NDArr
     g = 2 * np.pi * fk * basis_at_target
     # gᵀ (Jᵀ W J)⁻¹ g: the weights as absolute inverse variances
     var = float(g @ _solve(J.T @ (J * w[:, None]), g)) * max(chi2, 1.0)
+    misfit, misfit_sigma = window_misfit(e, half)
+    return _Model(float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p, w,
+                  chi2)
+
+
+def window_misfit(e: NDArray[np.complex128], half: int) -> tuple[float, float]:
+    """Largest |phase| [rad] of the residuals e = exp(i res) averaged over ±``half`` neighbouring bins
+    where that mean's length is 0.5 or more (coherent), and the same in units of each window's own 1σ
+    (the circular spread of its mean, √(−2 ln R)/√n); π and ∞ when no window is coherent."""
+    kern = np.full(2 * half + 1, 1.0 / (2 * half + 1))
     z = np.convolve(e, kern, mode="same")
     az = np.abs(z)
     coherent = az >= 0.5
-    if coherent.any():
-        off = np.abs(np.angle(z[coherent]))
-        # the same in units of each window's own 1σ: the circular spread of its mean, √(−2 ln R)/√n
-        spread = np.sqrt(-2.0 * np.log(np.minimum(az[coherent], 0.999999))) / math.sqrt(kern.size)
-        misfit, misfit_sigma = float(off.max()), float((off / spread).max())
-    else:
-        misfit, misfit_sigma = math.pi, math.inf
-    return _Model(float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p, w,
-                  chi2)
+    if not coherent.any():
+        return math.pi, math.inf
+    off = np.abs(np.angle(z[coherent]))
+    spread = np.sqrt(-2.0 * np.log(np.minimum(az[coherent], 0.999999))) / math.sqrt(kern.size)
+    return float(off.max()), float((off / spread).max())
 
 
 def _solve(N: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:

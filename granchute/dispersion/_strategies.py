@@ -143,6 +143,9 @@ MIN_COUNT_LR = 4.0
 τ(f) may bend between the harmonics (:attr:`granchute.dispersion._delay_fit.DelayFit.count_lr` at
 or below this: 2σ)."""
 
+MAX_COHERENT_FIT_ERR_RAD = math.pi / 4
+"""Largest 1σ [rad] of a magnitude-weighted fit of the whole record that is used (an eighth of a cycle)."""
+
 MAX_FIT_MISFIT_RAD = 0.5
 """Largest phase [rad] of the fit's residuals averaged over neighbouring bins: beyond it the smooth
 delay model does not follow the data (strong dispersion at low frequency) and may slip a cycle."""
@@ -435,7 +438,8 @@ def fit_usable(d: DelayFit) -> bool:
     """Whether a phase-delay fit is used: quality of :data:`MIN_FIT_QUALITY` or more, a misfit within
     :data:`MAX_FIT_MISFIT_RAD` or :data:`MAX_FIT_MISFIT_SIGMA`, and no other count nearly as good
     (:data:`MIN_COUNT_LR`; not computed, ∞, for a half of the record)."""
-    return (d.quality >= MIN_FIT_QUALITY and d.count_lr > MIN_COUNT_LR
+    return ((d.err_rad < MAX_COHERENT_FIT_ERR_RAD if d.coherent else d.quality >= MIN_FIT_QUALITY)
+            and d.count_lr > MIN_COUNT_LR
             and (d.misfit_rad <= MAX_FIT_MISFIT_RAD or d.misfit_sigma <= MAX_FIT_MISFIT_SIGMA))
 
 
