@@ -195,6 +195,10 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     over = (A @ sol.q + a_pen > 0).astype(np.float64)
     N = J.T @ (J * info[:, None]) + (A * over[:, None]).T @ A
     quality = float(np.sum(w * np.cos(res)) / np.sum(w))
+    # the coherent content's significance: the matched sum Σ κ Re(S e^{−iψ}) over its standard
+    # deviation for independent probes, √(Σ κ² P_a P_b / 2)
+    kappa = w / band.mag
+    significance = float(np.sum(w * np.cos(res)) / math.sqrt(float(np.sum(kappa**2 * band.pa * band.pb)) / 2.0))
     misfit, misfit_sigma = window_misfit(np.exp(1j * res), max(1, min(8, (ff.size - 1) // 4)))
     lines_rad = np.full(targets.size, np.nan) if line_phase_rad is None else np.asarray(line_phase_rad, dtype=float)
     out: list[DelayFit | None] = []
@@ -219,7 +223,8 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
         for sub in subs:
             if sub is None or round((2 * np.pi * fk * tau0 + float(g @ sub.q) - ref) / (2 * np.pi)) != count:
                 lr = -math.inf  # a half of the bins gives another count
-        out.append(DelayFit(fk, phase, err, quality, misfit, misfit_sigma, lr, coherent=True))
+        out.append(DelayFit(fk, phase, err, quality, misfit, misfit_sigma, lr, coherent=True,
+                            significance=significance))
     # one τ(f) for the whole band: where it passes a forced line's phase more than LINE_MISS errors
     # away at one harmonic, its start or its model is wrong there, and its counts elsewhere are not used
     for d, line_rad in zip(out, lines_rad, strict=True):

@@ -85,6 +85,9 @@ class DelayFit(NamedTuple):
     coherent: bool = False
     """Whether the fit is the magnitude-weighted one of the whole record
     (:func:`granchute.dispersion._coherent_fit.fit_coherent_delay`)."""
+    significance: float = math.inf
+    """Of a magnitude-weighted fit: its matched sum over the sum's standard deviation for probes
+    whose noises are independent (∞ for the fit of the aligned overlap)."""
 
 
 def _residual_spectrum(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, lag: int, n: int, *,

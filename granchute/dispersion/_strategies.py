@@ -146,6 +146,11 @@ or below this: 2σ)."""
 MAX_COHERENT_FIT_ERR_RAD = math.pi / 4
 """Largest 1σ [rad] of a magnitude-weighted fit of the whole record that is used (an eighth of a cycle)."""
 
+MIN_COHERENT_SIGNIFICANCE = 6.5
+"""Matched sum of a magnitude-weighted fit [its standard deviation for independent probe noises]
+below which it is not used: the same fit of records whose downstream probe is reversed in time (no
+content travels between them) exceeds 6.5 in 3 % of 408 of them, 7.2 at most."""
+
 MAX_FIT_MISFIT_RAD = 0.5
 """Largest phase [rad] of the fit's residuals averaged over neighbouring bins: beyond it the smooth
 delay model does not follow the data (strong dispersion at low frequency) and may slip a cycle."""
@@ -438,7 +443,8 @@ def fit_usable(d: DelayFit) -> bool:
     """Whether a phase-delay fit is used: quality of :data:`MIN_FIT_QUALITY` or more, a misfit within
     :data:`MAX_FIT_MISFIT_RAD` or :data:`MAX_FIT_MISFIT_SIGMA`, and no other count nearly as good
     (:data:`MIN_COUNT_LR`; not computed, ∞, for a half of the record)."""
-    return ((d.err_rad < MAX_COHERENT_FIT_ERR_RAD if d.coherent else d.quality >= MIN_FIT_QUALITY)
+    return ((d.err_rad < MAX_COHERENT_FIT_ERR_RAD and d.significance >= MIN_COHERENT_SIGNIFICANCE if d.coherent
+             else d.quality >= MIN_FIT_QUALITY)
             and d.count_lr > MIN_COUNT_LR
             and (d.misfit_rad <= MAX_FIT_MISFIT_RAD or d.misfit_sigma <= MAX_FIT_MISFIT_SIGMA))
 
