@@ -6,18 +6,25 @@ does not travel with the flow (a common lamp drift, detector noise) holds a good
 their phases still carry information in proportion to their magnitude: for jointly Gaussian
 records the phase of one bin's cross-spectrum S = X_b X_a*, given its magnitude, is von Mises about
 arg γ with concentration κ |S|, κ = 2 |γ| / (P_a P_b − |γ|²) (γ the cross-spectral density, P_a, P_b
-the auto-spectra). This fit maximises that likelihood, Σ κ_j |S_j| cos(arg S_j − ψ_j), over
+the auto-spectra). :func:`fit_coherent_delay` maximises that likelihood, Σ κ_j |S_j| cos(arg S_j − ψ_j),
 
-- the whole record (not the overlap aligned on the bulk delay: every sample counts; the coherent
-  fraction of a record delayed by τ₀ is at most 1 − τ₀/T), the spectrum turned by the bulk delay;
-- the whole band, from 0.1 f0 to the top harmonic + 0.75 f0, less the lines, for every harmonic:
-  the higher bins hold the delay at the lower harmonics once the lower bins are noisy;
+- over the whole record, not the overlap aligned on the bulk delay τ₀ (every sample counts; the
+  coherent fraction of a record delayed by τ₀ is at most 1 − τ₀/T), its spectrum turned by τ₀;
+- over the whole band, from 0.1 f0 to 1.5 times the top harmonic: the higher bins hold the delay
+  at the lower harmonics once the lower bins are noisy;
+- after taking out the expected cross-power of the content common to the probes at zero delay
+  (the lamp), measured above the flow's band;
+- with τ(f) a linear spline with knots at 0 Hz, the harmonics and the band's top, κ estimated along
+  the model (the coherent cross-power smoothed over ±0.75 Hz), under a soft prior on each
+  segment's bend and the count check's bound on it.
 
-with τ(f) a linear spline with knots at the band's ends and the harmonics (dispersion over the
-band), started from the best straight delay. The phase delay's error comes from the expected
-information Σ κ|S| A(κ|S|) (A = I₁/I₀), widened by the residuals' dispersion where that exceeds
-the von Mises expectation; :attr:`DelayFit.count_lr` is the same profile of the counts as for
-:func:`fit_phase_delay`, on this likelihood.
+A count is given only when the data single it out: the forced line's counts at a harmonic are
+compared with the spline held at each (at the best solution's weights) and with every other
+solution found with another count (each at its own weights: weights estimated along one model
+favour it), the even and the odd bins alone must give the same count, and no harmonic's forced
+line may lie more than 2.5σ off the fitted delay. The error comes from the expected information
+Σ κ|S| A(κ|S|) (A = I₁/I₀), widened by the residuals' dispersion where that exceeds the von Mises
+expectation.
 """
 
 from __future__ import annotations
@@ -35,9 +42,9 @@ from granchute.dispersion._delay_fit import (
     MAX_DELAY_BEND_SOFTNESS,
     MIN_FIT_BINS,
     DelayFit,
-    _scan_knots,
     _fixed_weight_fits,
     _objective,
+    _scan_knots,
     _solve,
     bend_rows,
     residual_transforms,
@@ -202,8 +209,8 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     misfit, misfit_sigma = window_misfit(np.exp(1j * res), max(1, min(8, (ff.size - 1) // 4)))
     lines_rad = np.full(targets.size, np.nan) if line_phase_rad is None else np.asarray(line_phase_rad, dtype=float)
     out: list[DelayFit | None] = []
-    for fk, line_rad in zip(targets, lines_rad, strict=True):
-        fk = float(fk)
+    for target, line_rad in zip(targets, lines_rad, strict=True):
+        fk = float(target)
         if not ff[0] < fk < ff[-1]:
             out.append(None)
             continue
@@ -217,7 +224,8 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
         count = round((phase - ref) / (2 * np.pi))
         # a fit at fixed weights favours the model they were estimated along: the best rival with
         # another count, refitted with its own, must also lose by the margin
-        other = [r.value for r in rivals if round((2 * np.pi * fk * tau0 + float(g @ r.q) - ref) / (2 * np.pi)) != count]
+        other = [r.value for r in rivals
+                 if round((2 * np.pi * fk * tau0 + float(g @ r.q) - ref) / (2 * np.pi)) != count]
         if other:
             lr = min(lr, 2.0 * (sol.value - max(other)))
         for sub in subs:
@@ -303,8 +311,10 @@ class _Fitter:
         weighted by magnitude over √(P_a P_b)), as knot delays."""
         b = self.band
         w0 = b.mag / self.root
-        grids = [*_straight_starts(b.f, b.ph, w0, b.f <= self.tops[0], self.tau0, self.max_dispersion),
-                 *_straight_starts(b.f, b.ph, w0, np.ones(b.f.size, dtype=bool), self.tau0, self.max_dispersion)]
+        grids = [*_straight_starts(b.f, b.ph, w0, sel=b.f <= self.tops[0], tau0=self.tau0,
+                                   max_dispersion=self.max_dispersion),
+                 *_straight_starts(b.f, b.ph, w0, sel=np.ones(b.f.size, dtype=bool), tau0=self.tau0,
+                                   max_dispersion=self.max_dispersion)]
         return [d0 + s0 * self.kn for d0, s0 in grids]
 
     def solve(self, q: NDArray[np.float64], *, staged: bool = True) -> _Solution:
@@ -318,7 +328,7 @@ class _Fitter:
             active = min(stage + 2, kn.size) if staged else kn.size
             tie = np.zeros((kn.size, active))
             tie[np.arange(kn.size), np.minimum(np.arange(kn.size), active - 1)] = 1.0
-            r = np.linalg.lstsq(tie, q, rcond=None)[0]
+            r = np.asarray(np.linalg.lstsq(tie, q, rcond=None)[0], dtype=np.float64)
             for _ in range(3):
                 w = self.weights(tie @ r)
                 r_new, _val = _fixed_weight_fits(ph[None, sel], self.J[sel] @ tie, r[None, :], w[sel],
@@ -344,7 +354,7 @@ class _Fitter:
         return sols[0] if sols else None
 
 
-def _straight_starts(ff: NDArray[np.float64], ph: NDArray[np.float64], w0: NDArray[np.float64],
+def _straight_starts(ff: NDArray[np.float64], ph: NDArray[np.float64], w0: NDArray[np.float64], *,
                      sel: NDArray[np.bool_], tau0: float, max_dispersion: float,
                      best: int = 3) -> list[tuple[float, float]]:
     """The ``best`` local maxima over the residual delay d (within ±½ τ₀, an eighth of a cycle apart
@@ -362,7 +372,8 @@ def _straight_starts(ff: NDArray[np.float64], ph: NDArray[np.float64], w0: NDArr
         score = np.cos(p[None, :] + 2 * np.pi * f[None, :] * (d_grid[:, None] + s * f[None, :])) @ w
         better = score > env
         env[better], which[better] = score[better], s
-    peaks = [i for i in range(env.size) if (i == 0 or env[i] >= env[i - 1]) and (i == env.size - 1 or env[i] >= env[i + 1])]
+    peaks = [i for i in range(env.size)
+             if (i == 0 or env[i] >= env[i - 1]) and (i == env.size - 1 or env[i] >= env[i + 1])]
     peaks.sort(key=lambda i: -env[i])
     return [(float(d_grid[i]), float(which[i])) for i in peaks[:best]]
 

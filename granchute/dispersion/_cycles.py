@@ -129,9 +129,9 @@ class _BroadbandPhases:
             if refused:
                 coherent = fit_coherent_delay(a, b, fs, line_phase_rad=self._line_phase[p], **kw)  # type: ignore[arg-type]
                 for k in refused:
-                    c = coherent[k]
-                    if c is not None and fit_usable(c):
-                        whole[k] = c
+                    fit = coherent[k]
+                    if fit is not None and fit_usable(fit):
+                        whole[k] = fit
             # each half is fitted only at the harmonics whose whole-record fit is used
             usable = [k for k, d in enumerate(whole) if d is not None and fit_usable(d)]
             halves: list[list[DelayFit | None]] = [[None] * len(whole), [None] * len(whole)]
