@@ -31,12 +31,6 @@ from granchute.recording import Recording
 from tests.labsynth import reference_eval
 from tests.labsynth.corpus import CASES, Case, build
 
-KNOWN_MISSES = {("far60-noise0.002", 1, "0-1")}
-"""Entries the reference resolves and granchute does not, each a known limitation: at 0.002 mm the
-common lamp noise (3.7 µm in δh) is stronger than the natural noise at the upstream probe; the
-reference subtracts a fitted zero-delay lamp spectrum from the cross-spectrum, granchute does not,
-and its delay fit's quality (0.61) stays under the 0.7 it needs."""
-
 
 def _recording(case: Case, rec: dict) -> Recording:
     t = rec["truth"]
@@ -152,7 +146,7 @@ def test_v_phi_is_resolved_wherever_the_reference_resolves_it(rows):
     ref = [r for r in rows if r["ref"]]
     assert len(ref) >= 60
     missed = {(r["case"], r["k"], r["probes"]) for r in ref if r["v"] is None}
-    assert missed <= KNOWN_MISSES, missed - KNOWN_MISSES
+    assert missed == set()
 
 
 def test_sigma_and_v_phi_lie_within_4_errors(rows):
