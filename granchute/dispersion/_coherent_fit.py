@@ -52,7 +52,7 @@ from granchute.dispersion._delay_fit import (
 )
 from granchute.fft import fast_length_below
 
-__all__ = ["fit_coherent_delay"]
+__all__ = ["MAX_COHERENT_FIT_ERR_RAD", "MIN_COHERENT_SIGNIFICANCE", "fit_coherent_delay"]
 
 SMOOTHING_HZ = 0.75
 """Half-width [Hz] (at least 4 bins) over which the auto-spectra and the coherent cross-power that
@@ -73,6 +73,18 @@ line allows; beyond it at any harmonic, none of the fit's counts is used."""
 SOFT_BEND = 1.5
 """Soft prior on each segment's bend, in units of the count check's bound
 (:data:`granchute.dispersion._delay_fit.MAX_DELAY_BEND`): ½ (f τ'/(SOFT_BEND MAX_DELAY_BEND τ₀))²."""
+
+MIN_COHERENT_SIGNIFICANCE = 6.5
+"""Matched sum [its standard deviation for independent probe noises] below which the fit gives no
+count: the same fit of records whose downstream probe is reversed in time (no content travels
+between them) exceeds 6.5 in 3 % of 408 of them, 7.2 at most."""
+
+START_MARGIN = 2.5
+"""The fit is not run when no straight start's matched sum reaches :data:`MIN_COHERENT_SIGNIFICANCE`
+less this (the continuation added 1.1 at most to its best start's on the corpus)."""
+
+MAX_COHERENT_FIT_ERR_RAD = math.pi / 4
+"""Largest 1σ [rad] of the fit at a harmonic that gives a count (an eighth of a cycle)."""
 
 MAX_COHERENCE = 0.999
 """Cap of the estimated coherence |γ| / √(P_a P_b) (keeps κ finite)."""
@@ -109,7 +121,8 @@ class _Solution(NamedTuple):
 def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float, *, delay_s: float,
                        f0_hz: float, targets_hz: NDArray[np.float64], lines_hz: NDArray[np.float64],
                        max_dispersion: float = 0.3, knots_hz: NDArray[np.float64] | None = None,
-                       line_phase_rad: NDArray[np.float64] | None = None) -> list[DelayFit | None]:
+                       line_phase_rad: NDArray[np.float64] | None = None,
+                       min_count_lr: float = 4.0) -> list[DelayFit | None]:
     """Phase delay of b on a at each target frequency from a magnitude-weighted fit of the whole record.
 
     The band runs from max(2 bins, 0.1 f0) to :data:`BAND_TOP` times the top target + 0.75 f0, less
@@ -140,6 +153,8 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
         Knots of the spline delay [Hz] (default ``targets_hz``).
     line_phase_rad : ndarray, keyword-only, optional
         Wrapped phase difference b − a of the forced line at each target [rad] (NaN where unknown).
+    min_count_lr : float, keyword-only
+        The 2 Δ ln P a count needs; the costlier checks run only where it still stands.
 
     Returns
     -------
@@ -182,14 +197,12 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     inner = np.unique(knots[(knots > ff[0] + 2 * df) & (knots < ff[-1] - 2 * df)])
     kn = np.concatenate([[0.0], inner, [float(ff[-1])]])
     fitter = _Fitter(band, kn, tau0, max_dispersion)
-    found = fitter.solutions()
+    # the continuation raises the matched sum by about 1 over its best straight start: far below the
+    # gate there, it is not run
+    found = fitter.solutions(min_start_significance=MIN_COHERENT_SIGNIFICANCE - START_MARGIN)
     if not found:
         return none
     sol = found[0]
-    subs = [_Fitter(band.every_other(parity), kn, tau0, max_dispersion).best() for parity in (0, 1)]
-    # other counts, each fitted with its own weights: the other starts' solutions, and the best one
-    # moved by one cycle either way at each harmonic, freed
-    rivals = found[1:] + [fitter.solve(sol.q + shift / fk, staged=False) for fk in inner for shift in (-1.0, 1.0)]
     J = _design(ff, kn)
     res = np.angle(np.exp(1j * (band.ph - J @ sol.q)))
     w = sol.w
@@ -202,44 +215,70 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     over = (A @ sol.q + a_pen > 0).astype(np.float64)
     N = J.T @ (J * info[:, None]) + (A * over[:, None]).T @ A
     quality = float(np.sum(w * np.cos(res)) / np.sum(w))
-    # the coherent content's significance: the matched sum Σ κ Re(S e^{−iψ}) over its standard
-    # deviation for independent probes, √(Σ κ² P_a P_b / 2)
-    kappa = w / band.mag
-    significance = float(np.sum(w * np.cos(res)) / math.sqrt(float(np.sum(kappa**2 * band.pa * band.pb)) / 2.0))
+    significance = float(fitter.significance(sol.q[None, :])[0])
     misfit, misfit_sigma = window_misfit(np.exp(1j * res), max(1, min(8, (ff.size - 1) // 4)))
     lines_rad = np.full(targets.size, np.nan) if line_phase_rad is None else np.asarray(line_phase_rad, dtype=float)
     out: list[DelayFit | None] = []
-    for target, line_rad in zip(targets, lines_rad, strict=True):
+    for target in targets:
         fk = float(target)
         if not ff[0] < fk < ff[-1]:
             out.append(None)
             continue
-        hat = np.array([np.interp(fk, kn, e) for e in np.eye(kn.size)])
-        g = 2 * np.pi * fk * hat
+        g = 2 * np.pi * fk * np.array([np.interp(fk, kn, e) for e in np.eye(kn.size)])
         err = math.sqrt(max(float(g @ _solve(N, g)) * dispersion, 0.0))
-        phase = 2 * np.pi * fk * tau0 + float(g @ sol.q)
-        lr = _profile_lr(band, kn, sol, j=int(np.argmin(np.abs(kn - fk))), phase_rad=phase, line_rad=float(line_rad),
-                         tau0=tau0) if np.min(np.abs(kn - fk)) < 1e-9 else -math.inf
-        ref = float(line_rad) if math.isfinite(line_rad) else phase
-        count = round((phase - ref) / (2 * np.pi))
-        # a fit at fixed weights favours the model they were estimated along: the best rival with
-        # another count, refitted with its own, must also lose by the margin
-        other = [r.value for r in rivals
-                 if round((2 * np.pi * fk * tau0 + float(g @ r.q) - ref) / (2 * np.pi)) != count]
-        if other:
-            lr = min(lr, 2.0 * (sol.value - max(other)))
-        for sub in subs:
-            if sub is None or round((2 * np.pi * fk * tau0 + float(g @ sub.q) - ref) / (2 * np.pi)) != count:
-                lr = -math.inf  # a half of the bins gives another count
-        out.append(DelayFit(fk, phase, err, quality, misfit, misfit_sigma, lr, coherent=True,
-                            significance=significance))
+        out.append(DelayFit(fk, 2 * np.pi * fk * tau0 + float(g @ sol.q), err, quality, misfit, misfit_sigma,
+                            -math.inf, coherent=True, significance=significance))
     # one τ(f) for the whole band: where it passes a forced line's phase more than LINE_MISS errors
-    # away at one harmonic, its start or its model is wrong there, and its counts elsewhere are not used
-    for d, line_rad in zip(out, lines_rad, strict=True):
-        if d is not None and math.isfinite(line_rad):
-            off = abs(math.remainder(d.phase_rad - float(line_rad), 2 * np.pi))
-            if off > LINE_MISS * d.err_rad:
-                return [None if e is None else e._replace(count_lr=-math.inf) for e in out]
+    # away at one harmonic, its start or its model is wrong there, and no count of it is used; nor
+    # where its content is not significant
+    missed = [d is not None and math.isfinite(lr)
+              and abs(math.remainder(d.phase_rad - lr, 2 * np.pi)) > LINE_MISS * d.err_rad
+              for d, lr in zip(out, lines_rad, strict=True)]
+    if significance < MIN_COHERENT_SIGNIFICANCE or any(missed):
+        return out
+    checked = [k for k, d in enumerate(out) if d is not None and d.err_rad < MAX_COHERENT_FIT_ERR_RAD]
+    if not checked:
+        return out
+    # each check in turn, the costlier ones only where the count still stands: the spline held at
+    # the line's counts (the solution's weights); every other solution found with another count (its
+    # own weights: weights estimated along one model favour it), the other starts' and the best one
+    # moved by a cycle either way at each harmonic, freed; the even and the odd bins alone
+    counts: dict[int, tuple[int, float, float]] = {}
+    for k in checked:
+        d = out[k]
+        assert d is not None
+        j = int(np.argmin(np.abs(kn - d.frequency_hz)))
+        if abs(kn[j] - d.frequency_hz) > 1e-9:
+            continue  # not a knot: the profile holds knots only
+        line_rad = float(lines_rad[k])
+        ref = line_rad if math.isfinite(line_rad) else d.phase_rad
+        lr = _profile_lr(band, kn, sol, j=j, phase_rad=d.phase_rad, line_rad=line_rad, tau0=tau0)
+        out[k] = d._replace(count_lr=lr)
+        if lr > min_count_lr:
+            counts[k] = (j, ref, d.frequency_hz)
+
+    def count_of(q: NDArray[np.float64], j: int, ref: float, fk: float) -> int:
+        return round((2 * np.pi * fk * (tau0 + float(q[j])) - ref) / (2 * np.pi))
+
+    if counts:
+        moved = np.array([sol.q + shift / fk for fk in inner for shift in (-1.0, 1.0)]).reshape(-1, kn.size)
+        rivals = found[1:] + (fitter.solve(moved, staged=False) if moved.size else [])
+        for k, (j, ref, fk) in list(counts.items()):
+            d = out[k]
+            assert d is not None
+            other = [r.value for r in rivals if count_of(r.q, j, ref, fk) != count_of(sol.q, j, ref, fk)]
+            if other:
+                out[k] = d._replace(count_lr=min(d.count_lr, 2.0 * (sol.value - max(other))))
+            if not out[k].count_lr > min_count_lr:  # type: ignore[union-attr]
+                del counts[k]
+    if counts:
+        # each half of the bins refits the solutions found and keeps the one it prefers
+        candidates = np.array([sol.q] + [r.q for r in rivals])
+        subs = [max(_Fitter(band.every_other(parity), kn, tau0, max_dispersion).solve(candidates, staged=False),
+                    key=lambda s: s.value) for parity in (0, 1)]
+        for k, (j, ref, fk) in counts.items():
+            if any(sub is None or count_of(sub.q, j, ref, fk) != count_of(sol.q, j, ref, fk) for sub in subs):
+                out[k] = out[k]._replace(count_lr=-math.inf)  # type: ignore[union-attr]
     return out
 
 
@@ -300,53 +339,72 @@ class _Fitter:
         self.tops = [0.5 * (kn[s] + kn[s + 1]) for s in range(1, kn.size - 1)] + [float(band.f[-1]) + df]
 
     def weights(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        """κ|S| of each bin with the coherent cross-power along the model (clipped to [10⁻³, cap] √(P_a P_b))."""
+        """κ|S| of each bin (a row per row of ``q``) with the coherent cross-power along the model
+        (clipped to [10⁻³, cap] √(P_a P_b))."""
         b = self.band
-        c = np.clip(_smooth((b.mag * np.exp(1j * (b.ph - self.J @ q))).real, b.half), 1e-3 * self.root,
+        c = np.clip(_smooth((b.mag * np.exp(1j * (b.ph - q @ self.J.T))).real, b.half), 1e-3 * self.root,
                     b.cap * self.root)
         return np.asarray(2.0 * c / (b.pa * b.pb - c**2) * b.mag, dtype=np.float64)
 
-    def starts(self) -> list[NDArray[np.float64]]:
+    def starts(self) -> NDArray[np.float64]:
         """Straight delays from grid searches on the lowest segment and on the whole band (the bins
-        weighted by magnitude over √(P_a P_b)), as knot delays."""
+        weighted by magnitude over √(P_a P_b)), as knot delays (a row each, duplicates dropped)."""
         b = self.band
         w0 = b.mag / self.root
         grids = [*_straight_starts(b.f, b.ph, w0, sel=b.f <= self.tops[0], tau0=self.tau0,
                                    max_dispersion=self.max_dispersion),
                  *_straight_starts(b.f, b.ph, w0, sel=np.ones(b.f.size, dtype=bool), tau0=self.tau0,
                                    max_dispersion=self.max_dispersion)]
-        return [d0 + s0 * self.kn for d0, s0 in grids]
+        return np.unique(np.array([d0 + s0 * self.kn for d0, s0 in grids]).reshape(-1, self.kn.size), axis=0)
 
-    def solve(self, q: NDArray[np.float64], *, staged: bool = True) -> _Solution:
-        """A continuation from ``q`` (``staged`` False: the whole band at once): the band widened knot
-        by knot, the knots beyond the active ones tied to the last, the concentrations re-estimated
-        along the model between fits at fixed weights; its log-likelihood less the priors with its own
-        weights."""
+    def solve(self, Q: NDArray[np.float64], *, staged: bool = True) -> list[_Solution]:
+        """Continuations from the rows of ``Q`` (``staged`` False: the whole band at once): the band
+        widened knot by knot, the knots beyond the active ones tied to the last, the concentrations
+        re-estimated along each model between fits at fixed weights; each one's log-likelihood less
+        the priors with its own weights."""
         ff, ph, kn = self.band.f, self.band.ph, self.kn
-        for stage, top in enumerate(self.tops if staged else self.tops[-1:]):
+        Q = np.atleast_2d(np.asarray(Q, dtype=np.float64))
+        fits = Q.shape[0]
+        tops = self.tops if staged else self.tops[-1:]
+        for stage, top in enumerate(tops):
             sel = ff <= top
             active = min(stage + 2, kn.size) if staged else kn.size
             tie = np.zeros((kn.size, active))
             tie[np.arange(kn.size), np.minimum(np.arange(kn.size), active - 1)] = 1.0
-            r = np.asarray(np.linalg.lstsq(tie, q, rcond=None)[0], dtype=np.float64)
+            R = np.asarray(np.linalg.lstsq(tie, Q.T, rcond=None)[0].T, dtype=np.float64)
+            Js = self.J[sel] @ tie
             for _ in range(3):
-                w = self.weights(tie @ r)
-                r_new, _val = _fixed_weight_fits(ph[None, sel], self.J[sel] @ tie, r[None, :], w[sel],
-                                                 A=self.A @ tie, a=self.a[None, :])
-                moved = float(np.max(np.abs(self.J[sel] @ tie @ (r_new[0] - r))))
-                r = r_new[0]
+                W = self.weights(R @ tie.T)[:, sel]
+                R_new, _val = _fixed_weight_fits(np.broadcast_to(ph[sel], (fits, int(sel.sum()))), Js, R, W,
+                                                 A=self.A @ tie, a=np.broadcast_to(self.a, (fits, self.a.size)))
+                moved = float(np.max(np.abs((R_new - R) @ Js.T)))
+                R = R_new
                 if moved < 1e-2:
                     break
-            q = tie @ r
-        w = self.weights(q)
-        value = float(_objective(ph[None, :], self.J, q[None, :], w, A=self.A, a=self.a[None, :])[0])
-        return _Solution(q, w, value)
+            Q = R @ tie.T
+        W = self.weights(Q)
+        values = _objective(np.broadcast_to(ph, (fits, ff.size)), self.J, Q, W, A=self.A,
+                            a=np.broadcast_to(self.a, (fits, self.a.size)))
+        return [_Solution(q, w, float(v)) for q, w, v in zip(Q, W, values, strict=True)]
 
-    def solutions(self) -> list[_Solution]:
-        """The continuations from :meth:`starts`, the best first (none on too few bins)."""
+    def significance(self, Q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The matched sum Σ κ Re(S e^{−iψ}) of each row of ``Q`` (its own weights) over its standard
+        deviation for independent probes, √(Σ κ² P_a P_b / 2)."""
+        b = self.band
+        W = self.weights(Q)
+        kappa = W / b.mag
+        return np.asarray(np.sum(W * np.cos(b.ph - Q @ self.J.T), axis=-1)
+                          / np.sqrt(np.sum(kappa**2 * b.pa * b.pb, axis=-1) / 2.0), dtype=np.float64)
+
+    def solutions(self, *, min_start_significance: float = -math.inf) -> list[_Solution]:
+        """The continuations from :meth:`starts`, the best first; none on too few bins, or when no
+        start's matched sum reaches ``min_start_significance``."""
         if self.band.f.size < MIN_FIT_BINS:
             return []
-        return sorted((self.solve(q) for q in self.starts()), key=lambda s: -s.value)
+        starts = self.starts()
+        if not starts.size or not np.max(self.significance(starts)) >= min_start_significance:
+            return []
+        return sorted(self.solve(starts), key=lambda s: -s.value)
 
     def best(self) -> _Solution | None:
         """The best of :meth:`solutions`."""
@@ -366,12 +424,10 @@ def _straight_starts(ff: NDArray[np.float64], ph: NDArray[np.float64], w0: NDArr
     top = float(f[-1])
     d_grid = np.arange(-0.5 * tau0, 0.5 * tau0, 1.0 / (8.0 * top))
     slopes = np.linspace(-1.0, 1.0, 13) * max_dispersion * tau0 / top
-    env = np.full(d_grid.size, -np.inf)
-    which = np.zeros(d_grid.size)
-    for s in slopes:
-        score = np.cos(p[None, :] + 2 * np.pi * f[None, :] * (d_grid[:, None] + s * f[None, :])) @ w
-        better = score > env
-        env[better], which[better] = score[better], s
+    # Re Σ w e^{i(ph + 2π s f²)} e^{2πi f d}: one product for every delay and slope
+    score = (np.exp(2j * np.pi * d_grid[:, None] * f[None, :])
+             @ (w[:, None] * np.exp(1j * (p[:, None] + 2 * np.pi * f[:, None] ** 2 * slopes[None, :])))).real
+    env, which = score.max(axis=1), slopes[score.argmax(axis=1)]
     peaks = [i for i in range(env.size)
              if (i == 0 or env[i] >= env[i - 1]) and (i == env.size - 1 or env[i] >= env[i + 1])]
     peaks.sort(key=lambda i: -env[i])
@@ -387,8 +443,8 @@ def common_power_law(f: NDArray[np.float64], S: NDArray[np.complex128], *, f0_hz
     within 3 bins of a multiple of the forcing or of a line are left out. Zero when fewer than 3
     parts stand out."""
     df = float(f[1] - f[0])
-    use = (f >= f_lo) & (f <= f_hi)
-    for fl in (*lines_hz, *np.arange(1, int(f_hi / f0_hz) + 2) * f0_hz):
+    use = (f >= f_lo) & (f <= f_hi) & (np.abs(f - f0_hz * np.round(f / f0_hz)) > 3 * df)
+    for fl in lines_hz:
         use &= np.abs(f - fl) > 3 * df
 
     def nothing(x: NDArray[np.float64]) -> NDArray[np.float64]:

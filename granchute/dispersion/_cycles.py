@@ -25,6 +25,7 @@ from granchute.dispersion._delay_fit import MIN_FIT_QUALITY, DelayFit, fit_phase
 from granchute.dispersion._strategies import (
     CYCLE_STRATEGIES,
     DEFAULT_SPEED_GUESS_REL_ERR,
+    MIN_COUNT_LR,
     CycleContext,
     CycleStrategy,
     Estimate,
@@ -127,7 +128,8 @@ class _BroadbandPhases:
             # record takes its place when it is usable itself
             refused = [k for k, d in enumerate(whole) if d is None or d.quality < MIN_FIT_QUALITY]
             if refused:
-                coherent = fit_coherent_delay(a, b, fs, line_phase_rad=self._line_phase[p], **kw)  # type: ignore[arg-type]
+                coherent = fit_coherent_delay(a, b, fs, line_phase_rad=self._line_phase[p], min_count_lr=MIN_COUNT_LR,
+                                              **kw)  # type: ignore[arg-type]
                 for k in refused:
                     fit = coherent[k]
                     if fit is not None and fit_usable(fit):

@@ -351,21 +351,23 @@ def _fixed_weight_fits(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDAr
     (fits, bins)) and a_i of ``a`` (shape (fits, penalties)), the weights fixed, from the rows of
     ``q0``: Newton steps with the gradient Σ w sin(residual) J, the curvature of the bins whose
     residual is within ±π/2 (the others', negative, left out: the step stays an ascent direction),
-    halved while they do not increase the objective; a fit stops moving once converged. Returns the
-    maximising q and the maxima (shapes (fits, params), (fits,))."""
+    halved while they do not increase the objective; a fit stops moving once converged. ``w`` is one
+    weight per bin, or a row of them per fit. Returns the maximising q and the maxima (shapes
+    (fits, params), (fits,))."""
     q = q0.astype(np.float64).copy()
     best = _objective(ph, J, q, w, A=A, a=a)
     moving = np.ones(q.shape[0], dtype=bool)
     for _ in range(12):
         i = np.flatnonzero(moving)
+        wi = w if w.ndim == 1 else w[i]
         res = ph[i] - q[i] @ J.T
         c = np.maximum(q[i] @ A.T + a[i], 0.0)  # the penalties beyond their bound
-        curv = w * np.maximum(np.cos(res), 0.05)  # a floor keeps N positive definite
-        N = np.einsum("fb,bi,bj->fij", curv, J, J) + np.einsum("fs,si,sj->fij", (c > 0).astype(np.float64), A, A)
-        step = _solve_each(N, (w * np.sin(res)) @ J - c @ A)
+        curv = wi * np.maximum(np.cos(res), 0.05)  # a floor keeps N positive definite
+        N = (J.T[None] * curv[:, None, :]) @ J + (A.T[None] * (c > 0)[:, None, :]) @ A
+        step = _solve_each(N, (wi * np.sin(res)) @ J - c @ A)
         for _halving in range(4):
             trial = q[i] + step
-            value = _objective(ph[i], J, trial, w, A=A, a=a[i])
+            value = _objective(ph[i], J, trial, wi, A=A, a=a[i])
             up = value >= best[i]
             if up.all():
                 break
@@ -403,7 +405,7 @@ def _scan_knots(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.
 def _objective(ph: NDArray[np.float64], J: NDArray[np.float64], q: NDArray[np.float64], w: NDArray[np.float64], *,
                A: NDArray[np.float64], a: NDArray[np.float64]) -> NDArray[np.float64]:
     """Σ w cos(ph_i − J q_i) − ½ Σ max(A q_i + a_i, 0)² of each row i (the objective of :func:`_fixed_weight_fits`)."""
-    c = np.maximum(np.einsum("fk,sk->fs", q, A) + a, 0.0)
+    c = np.maximum(q @ A.T + a, 0.0)
     return np.asarray(np.sum(w * np.cos(ph - q @ J.T), axis=1) - 0.5 * np.sum(c**2, axis=1), dtype=np.float64)
 
 

@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from granchute.dispersion._coherent_fit import MAX_COHERENT_FIT_ERR_RAD, MIN_COHERENT_SIGNIFICANCE
 from granchute.dispersion._delay_fit import MIN_FIT_QUALITY
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -142,14 +143,6 @@ MIN_COUNT_LR = 4.0
 """A fit is not used when another count (one or two cycles away) fits the data nearly as well once
 τ(f) may bend between the harmonics (:attr:`granchute.dispersion._delay_fit.DelayFit.count_lr` at
 or below this: 2σ)."""
-
-MAX_COHERENT_FIT_ERR_RAD = math.pi / 4
-"""Largest 1σ [rad] of a magnitude-weighted fit of the whole record that is used (an eighth of a cycle)."""
-
-MIN_COHERENT_SIGNIFICANCE = 6.5
-"""Matched sum of a magnitude-weighted fit [its standard deviation for independent probe noises]
-below which it is not used: the same fit of records whose downstream probe is reversed in time (no
-content travels between them) exceeds 6.5 in 3 % of 408 of them, 7.2 at most."""
 
 MAX_FIT_MISFIT_RAD = 0.5
 """Largest phase [rad] of the fit's residuals averaged over neighbouring bins: beyond it the smooth
