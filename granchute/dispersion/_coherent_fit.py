@@ -231,9 +231,9 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     # one τ(f) for the whole band: where it passes a forced line's phase more than LINE_MISS errors
     # away at one harmonic, its start or its model is wrong there, and no count of it is used; nor
     # where its content is not significant
-    missed = [d is not None and math.isfinite(lr)
-              and abs(math.remainder(d.phase_rad - lr, 2 * np.pi)) > LINE_MISS * d.err_rad
-              for d, lr in zip(out, lines_rad, strict=True)]
+    missed = [d is not None and math.isfinite(line)
+              and abs(math.remainder(d.phase_rad - line, 2 * np.pi)) > LINE_MISS * d.err_rad
+              for d, line in zip(out, lines_rad, strict=True)]
     if significance < MIN_COHERENT_SIGNIFICANCE or any(missed):
         return out
     checked = [k for k, d in enumerate(out) if d is not None and d.err_rad < MAX_COHERENT_FIT_ERR_RAD]
@@ -272,10 +272,7 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
             if not out[k].count_lr > min_count_lr:  # type: ignore[union-attr]
                 del counts[k]
     if counts:
-        # each half of the bins refits the solutions found and keeps the one it prefers
-        candidates = np.array([sol.q] + [r.q for r in rivals])
-        subs = [max(_Fitter(band.every_other(parity), kn, tau0, max_dispersion).solve(candidates, staged=False),
-                    key=lambda s: s.value) for parity in (0, 1)]
+        subs = [_Fitter(band.every_other(parity), kn, tau0, max_dispersion).best() for parity in (0, 1)]
         for k, (j, ref, fk) in counts.items():
             if any(sub is None or count_of(sub.q, j, ref, fk) != count_of(sol.q, j, ref, fk) for sub in subs):
                 out[k] = out[k]._replace(count_lr=-math.inf)  # type: ignore[union-attr]
@@ -342,7 +339,7 @@ class _Fitter:
         """κ|S| of each bin (a row per row of ``q``) with the coherent cross-power along the model
         (clipped to [10⁻³, cap] √(P_a P_b))."""
         b = self.band
-        c = np.clip(_smooth((b.mag * np.exp(1j * (b.ph - q @ self.J.T))).real, b.half), 1e-3 * self.root,
+        c = np.clip(_smooth(b.mag * np.cos(b.ph - q @ self.J.T), b.half), 1e-3 * self.root,
                     b.cap * self.root)
         return np.asarray(2.0 * c / (b.pa * b.pb - c**2) * b.mag, dtype=np.float64)
 
@@ -443,7 +440,9 @@ def common_power_law(f: NDArray[np.float64], S: NDArray[np.complex128], *, f0_hz
     within 3 bins of a multiple of the forcing or of a line are left out. Zero when fewer than 3
     parts stand out."""
     df = float(f[1] - f[0])
-    use = (f >= f_lo) & (f <= f_hi) & (np.abs(f - f0_hz * np.round(f / f0_hz)) > 3 * df)
+    band = slice(int(np.searchsorted(f, f_lo)), int(np.searchsorted(f, f_hi, side="right")))
+    f, S = f[band], S[band]
+    use = np.abs(f - f0_hz * np.round(f / f0_hz)) > 3 * df
     for fl in lines_hz:
         use &= np.abs(f - fl) > 3 * df
 

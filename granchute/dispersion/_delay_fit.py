@@ -406,7 +406,9 @@ def _objective(ph: NDArray[np.float64], J: NDArray[np.float64], q: NDArray[np.fl
                A: NDArray[np.float64], a: NDArray[np.float64]) -> NDArray[np.float64]:
     """Σ w cos(ph_i − J q_i) − ½ Σ max(A q_i + a_i, 0)² of each row i (the objective of :func:`_fixed_weight_fits`)."""
     c = np.maximum(q @ A.T + a, 0.0)
-    return np.asarray(np.sum(w * np.cos(ph - q @ J.T), axis=1) - 0.5 * np.sum(c**2, axis=1), dtype=np.float64)
+    cos = np.cos(ph - q @ J.T)
+    fit = cos @ w if w.ndim == 1 else np.einsum("fb,fb->f", cos, w)
+    return np.asarray(fit - 0.5 * np.einsum("fs,fs->f", c, c), dtype=np.float64)
 
 
 def _solve_each(N: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
