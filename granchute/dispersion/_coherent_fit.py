@@ -81,7 +81,9 @@ between them) exceeds 6.5 in 3 % of 408 of them, 7.2 at most."""
 
 START_MARGIN = 2.5
 """The fit is not run when no straight start's matched sum reaches :data:`MIN_COHERENT_SIGNIFICANCE`
-less this (the continuation added 1.1 at most to its best start's on the corpus)."""
+less this: of 1386 fits (8 reseeded corpus sets, each record and its downstream probe reversed in
+time), the 186 whose best start stood below 4.0 ended at 6.41 at most (the continuation added up to
+3.45 there); a fit not run leaves its counts unresolved, never wrong."""
 
 MAX_COHERENT_FIT_ERR_RAD = math.pi / 4
 """Largest 1σ [rad] of the fit at a harmonic that gives a count (an eighth of a cycle)."""
@@ -197,8 +199,7 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     inner = np.unique(knots[(knots > ff[0] + 2 * df) & (knots < ff[-1] - 2 * df)])
     kn = np.concatenate([[0.0], inner, [float(ff[-1])]])
     fitter = _Fitter(band, kn, tau0, max_dispersion)
-    # the continuation raises the matched sum by about 1 over its best straight start: far below the
-    # gate there, it is not run
+    # a fit whose straight starts stand far below the gate does not reach it (START_MARGIN): not run
     found = fitter.solutions(min_start_significance=MIN_COHERENT_SIGNIFICANCE - START_MARGIN)
     if not found:
         return none
