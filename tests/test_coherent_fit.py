@@ -102,3 +102,12 @@ def test_common_power_law_recovers_a_zero_delay_spectrum(alpha):
     truth = np.mean(np.abs(np.fft.rfft(common)[(f > 100) & (f < 120)]) ** 2 * (f[(f > 100) & (f < 120)] / 110) ** alpha)
     assert law(np.array([110.0]))[0] == pytest.approx(truth, rel=0.2)
     assert law(np.array([2 * 110.0]))[0] / law(np.array([110.0]))[0] == pytest.approx(2.0**-alpha, rel=0.15)
+
+
+def test_bessel_ratio_matches_scipy_across_both_branches():
+    from scipy.special import i0e, i1e
+
+    from granchute.dispersion._coherent_fit import _bessel_ratio
+
+    w = np.concatenate([[0.0, 1e-9], np.geomspace(1e-4, 1e6, 3000), [49.999, 50.0, 50.001]])
+    assert np.max(np.abs(_bessel_ratio(w) - i1e(w) / i0e(w))) < 5e-8

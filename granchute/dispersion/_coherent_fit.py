@@ -35,7 +35,6 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import i0e, i1e
 
 from granchute.dispersion._delay_fit import (
     MAX_DELAY_BEND,
@@ -486,5 +485,20 @@ def _smooth(values: NDArray[np.float64], half: int) -> NDArray[np.float64]:
 
 
 def _bessel_ratio(w: NDArray[np.float64]) -> NDArray[np.float64]:
-    """A(w) = I₁(w)/I₀(w), the mean cos of a von Mises residual of concentration w."""
-    return np.asarray(i1e(w) / i0e(w), dtype=np.float64)
+    """A(w) = I₁(w)/I₀(w), the mean cos of a von Mises residual of concentration w ≥ 0, to 5e-8.
+
+    Up to w = 50 from I_ν(w) e^{−w} = (1/π) ∫₀^π e^{w (cos θ − 1)} cos νθ dθ by the trapezoid rule
+    (exact to rounding for this periodic integrand with 129 nodes); beyond, the ratio of the two
+    asymptotic series, 1 − 3/(8w) − 15/(128w²) − 105/(1024w³) over 1 + 1/(8w) + 9/(128w²) +
+    75/(1024w³). (``scipy.special`` would do it, but importing it costs the analysis chain 0.2 s.)"""
+    w = np.asarray(w, dtype=np.float64)
+    out = np.empty_like(w)
+    big = w > 50.0
+    x = w[big]
+    out[big] = (1 - 3 / (8 * x) - 15 / (128 * x**2) - 105 / (1024 * x**3)) / (
+        1 + 1 / (8 * x) + 9 / (128 * x**2) + 75 / (1024 * x**3))
+    theta = np.linspace(0.0, np.pi, 129)
+    e = np.exp(w[~big, None] * (np.cos(theta) - 1.0))
+    e[:, [0, -1]] *= 0.5  # the trapezoid's end weights
+    out[~big] = (e @ np.cos(theta)) / e.sum(axis=1)
+    return out
