@@ -433,7 +433,10 @@ def _fitted(ctx: CycleContext) -> tuple[tuple[float, float], list[tuple[float, f
 
 
 def fit_usable(d: DelayFit) -> bool:
-    """Whether a phase-delay fit is used: quality of :data:`MIN_FIT_QUALITY` or more, a misfit within
+    """Whether a phase-delay fit is used: quality of :data:`MIN_FIT_QUALITY` or more (a
+    magnitude-weighted fit of the whole record instead: a 1σ under
+    :data:`~granchute.dispersion._coherent_fit.MAX_COHERENT_FIT_ERR_RAD` and a matched sum of
+    :data:`~granchute.dispersion._coherent_fit.MIN_COHERENT_SIGNIFICANCE` or more), a misfit within
     :data:`MAX_FIT_MISFIT_RAD` or :data:`MAX_FIT_MISFIT_SIGMA`, and no other count nearly as good
     (:data:`MIN_COUNT_LR`; not computed, ∞, for a half of the record)."""
     return ((d.err_rad < MAX_COHERENT_FIT_ERR_RAD and d.significance >= MIN_COHERENT_SIGNIFICANCE if d.coherent
