@@ -209,8 +209,9 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     # the von Mises information w A(w) and the priors' curvature; the residuals' dispersion against
     # the von Mises expectation widens the error where it is larger
     A, a_pen = _penalty_rows(kn, tau0, float(ff[-1]))
-    info = w * _bessel_ratio(w)
-    expected = float(np.sum(w * (1.0 - _bessel_ratio(w))))
+    ratio = _bessel_ratio(w)
+    info = w * ratio
+    expected = float(np.sum(w * (1.0 - ratio)))
     dispersion = max(float(np.sum(w * (1.0 - np.cos(res)))) / max(expected, 1e-300), 1.0)
     over = (A @ sol.q + a_pen > 0).astype(np.float64)
     N = J.T @ (J * info[:, None]) + (A * over[:, None]).T @ A

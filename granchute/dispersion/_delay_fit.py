@@ -359,15 +359,15 @@ def _fixed_weight_fits(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDAr
     moving = np.ones(q.shape[0], dtype=bool)
     for _ in range(12):
         i = np.flatnonzero(moving)
-        wi = w if w.ndim == 1 else w[i]
-        res = ph[i] - q[i] @ J.T
-        c = np.maximum(q[i] @ A.T + a[i], 0.0)  # the penalties beyond their bound
+        wi, phi, ai, qi = (w if w.ndim == 1 else w[i]), ph[i], a[i], q[i]
+        res = phi - qi @ J.T
+        c = np.maximum(qi @ A.T + ai, 0.0)  # the penalties beyond their bound
         curv = wi * np.maximum(np.cos(res), 0.05)  # a floor keeps N positive definite
         N = (J.T[None] * curv[:, None, :]) @ J + (A.T[None] * (c > 0)[:, None, :]) @ A
         step = _solve_each(N, (wi * np.sin(res)) @ J - c @ A)
         for _halving in range(4):
-            trial = q[i] + step
-            value = _objective(ph[i], J, trial, wi, A=A, a=a[i])
+            trial = qi + step
+            value = _objective(phi, J, trial, wi, A=A, a=ai)
             up = value >= best[i]
             if up.all():
                 break
