@@ -8,33 +8,24 @@ import pytest
 from granchute.dispersion._coherent_fit import common_power_law, fit_coherent_delay
 from granchute.dispersion._delay_fit import fit_phase_delay
 from granchute.dispersion._strategies import fit_usable
+from tests.test_delay_fit import _pair as delayed_pair
 
 FS = 500.0
 HARMONICS = np.array([3.0, 6.0, 9.0])
 
 
-def _pair(seed: int, *, delay_s: float = 1.33, T: float = 8.0, white: float = 0.3, lamp: float = 0.0):
-    """Pink noise (0.2–30 Hz) seen at b ``delay_s`` after a (cut from a longer record: not circular),
-    detector noise per probe, and a common 1/f lamp drift of RMS ``lamp`` (the natural noise's is 1)."""
-    rng = np.random.default_rng(seed)
-    n_long = int((T + delay_s + 2.0) * FS)
-    f = np.fft.rfftfreq(n_long, 1 / FS)
-    spec = (rng.standard_normal(f.size) + 1j * rng.standard_normal(f.size)) / np.sqrt(np.maximum(f, 0.2))
-    spec[(f < 0.2) | (f > 30)] = 0
-    src = np.fft.irfft(spec, n_long)
-    src /= src.std()
-    lag = round(delay_s * FS)
-    n = int(T * FS)
-    a = src[lag + 100: lag + 100 + n] + white * rng.standard_normal(n)
-    b = src[100: 100 + n] + white * rng.standard_normal(n)  # b's sample j is a's sample j - lag: it lags
+def _pair(seed: int, *, delay_s: float = 1.33, T: float = 8.0, lamp: float = 0.0):
+    """test_delay_fit's pair (pink noise seen at b ``delay_s`` after a, detector noise per probe), plus
+    a common 1/f lamp drift of RMS ``lamp`` (the natural noise's is 1)."""
+    a, b, _, tau = delayed_pair(seed, delay_s=delay_s, fs=FS, T=T)
     if lamp > 0:
-        g = np.fft.rfftfreq(n, 1 / FS)
+        rng = np.random.default_rng([seed, 1])
+        g = np.fft.rfftfreq(a.size, 1 / FS)
         drift = (rng.standard_normal(g.size) + 1j * rng.standard_normal(g.size)) / np.sqrt(np.maximum(g, 0.02))
         drift[g < 0.02] = 0
-        common = np.fft.irfft(drift, n)
-        common *= lamp / common.std()
-        a, b = a + common, b + common
-    return a, b, lag / FS
+        common = np.fft.irfft(drift, a.size)
+        a, b = a + lamp * common / common.std(), b + lamp * common / common.std()
+    return a, b, tau
 
 
 def _fit(a, b, tau, **kw):

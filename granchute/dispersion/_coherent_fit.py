@@ -46,6 +46,7 @@ from granchute.dispersion._delay_fit import (
     _scan_knots,
     _solve,
     bend_rows,
+    fit_bins,
     residual_transforms,
     window_misfit,
 )
@@ -174,9 +175,7 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     f = np.fft.rfftfreq(n, 1.0 / fs_hz).astype(np.float64)
     df = float(f[1] - f[0])
     f_hi = BAND_TOP * float(np.max(targets)) + 0.75 * f0_hz
-    keep = (f >= max(2 * df, 0.1 * f0_hz)) & (f <= f_hi)
-    for fl in lines_hz:
-        keep &= np.abs(f - fl) > max(2.5 * df, 0.13 * f0_hz)
+    keep = fit_bins(f, f0_hz=f0_hz, lines_hz=lines_hz) & (f <= f_hi)
     if np.count_nonzero(keep) < 2 * MIN_FIT_BINS:
         return none
     X = residual_transforms(a, b, fs_hz, 0, n, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi)
@@ -203,12 +202,11 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
     if not found:
         return none
     sol = found[0]
-    J = _design(ff, kn)
+    J, A, a_pen = fitter.J, fitter.A, fitter.a
     res = np.angle(np.exp(1j * (band.ph - J @ sol.q)))
     w = sol.w
     # the von Mises information w A(w) and the priors' curvature; the residuals' dispersion against
     # the von Mises expectation widens the error where it is larger
-    A, a_pen = _penalty_rows(kn, tau0, float(ff[-1]))
     ratio = _bessel_ratio(w)
     info = w * ratio
     expected = float(np.sum(w * (1.0 - ratio)))
@@ -253,7 +251,7 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
             continue  # not a knot: the profile holds knots only
         line_rad = float(lines_rad[k])
         ref = line_rad if math.isfinite(line_rad) else d.phase_rad
-        lr = _profile_lr(band, kn, sol, j=j, phase_rad=d.phase_rad, line_rad=line_rad, tau0=tau0)
+        lr = _profile_lr(fitter, sol, j=j, phase_rad=d.phase_rad, line_rad=line_rad)
         out[k] = d._replace(count_lr=lr)
         if lr > min_count_lr:
             counts[k] = (j, ref, d.frequency_hz)
@@ -269,32 +267,32 @@ def fit_coherent_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: fl
             assert d is not None
             other = [r.value for r in rivals if count_of(r.q, j, ref, fk) != count_of(sol.q, j, ref, fk)]
             if other:
-                out[k] = d._replace(count_lr=min(d.count_lr, 2.0 * (sol.value - max(other))))
-            if not out[k].count_lr > min_count_lr:  # type: ignore[union-attr]
+                d = out[k] = d._replace(count_lr=min(d.count_lr, 2.0 * (sol.value - max(other))))
+            if not d.count_lr > min_count_lr:
                 del counts[k]
     if counts:
         subs = [_Fitter(band.every_other(parity), kn, tau0, max_dispersion).best() for parity in (0, 1)]
         for k, (j, ref, fk) in counts.items():
+            d = out[k]
+            assert d is not None
             if any(sub is None or count_of(sub.q, j, ref, fk) != count_of(sol.q, j, ref, fk) for sub in subs):
-                out[k] = out[k]._replace(count_lr=-math.inf)  # type: ignore[union-attr]
+                out[k] = d._replace(count_lr=-math.inf)  # the even or the odd bins give another count
     return out
 
 
-def _profile_lr(band: _Band, kn: NDArray[np.float64], sol: _Solution, *, j: int, phase_rad: float, line_rad: float,
-                tau0: float) -> float:
+def _profile_lr(fitter: _Fitter, sol: _Solution, *, j: int, phase_rad: float, line_rad: float) -> float:
     """2 Δ ln P of the count the forced line allows nearest ``phase_rad`` at knot ``j`` against one and
     two cycles more or less: knot j held at each, the other knots refitted with the solution's weights
     and the priors, from the solution moved by the same delay (each knot then scanned within one of
     its cycles and half the bulk delay, :func:`granchute.dispersion._delay_fit._scan_knots`)."""
+    kn, tau0, J, A = fitter.kn, fitter.tau0, fitter.J, fitter.A
     fk = float(kn[j])
     if math.isfinite(line_rad):
         phase_rad = line_rad + 2 * np.pi * round((phase_rad - line_rad) / (2 * np.pi))
     held = phase_rad / (2 * np.pi * fk) - tau0 + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
-    J = _design(band.f, kn)
-    A, a_pen = _penalty_rows(kn, tau0, float(band.f[-1]))
     others = np.arange(kn.size) != j
-    ph_held = band.ph[None, :] - held[:, None] * J[None, :, j]
-    a_held = a_pen[None, :] + held[:, None] * A[None, :, j]
+    ph_held = fitter.band.ph[None, :] - held[:, None] * J[None, :, j]
+    a_held = fitter.a[None, :] + held[:, None] * A[None, :, j]
     Jo, Ao = J[:, others], A[:, others]
     moved = sol.q[others][None, :] + (held - sol.q[j])[:, None]
     with np.errstate(divide="ignore"):

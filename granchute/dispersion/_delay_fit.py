@@ -190,10 +190,7 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     f_hi_all = float(np.max(targets_hz)) + 0.75 * f0_hz
     n = fast_length_below(a.size - lag)  # the overlap cut to a fast length (1.6 % shorter on average)
     f = np.fft.rfftfreq(n, 1.0 / fs_hz).astype(np.float64)
-    df = float(f[1] - f[0])
-    keep = f >= max(2 * df, 0.1 * f0_hz)
-    for fl in lines_hz:
-        keep &= np.abs(f - fl) > max(2.5 * df, 0.13 * f0_hz)
+    keep = fit_bins(f, f0_hz=f0_hz, lines_hz=lines_hz)
     if np.count_nonzero(keep & (f <= f_hi_all)) < MIN_FIT_BINS:
         return [None] * len(targets_hz)  # the overlap is too short to resolve the band between the lines
     S = _residual_spectrum(a, b, fs_hz, lag, n, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
@@ -203,6 +200,16 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion,
                      knots_hz=knots, count_lr=count_lr, line_rad=float(lr))
             for fk, lr in zip(targets_hz, lines_rad, strict=True)]
+
+
+def fit_bins(f: NDArray[np.float64], *, f0_hz: float, lines_hz: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """The bins of ``f`` [Hz] a delay fit uses: from max(2 bins, 0.1 f0) up, less those within
+    max(2.5 bins, 0.13 f0) of every line of ``lines_hz``."""
+    df = float(f[1] - f[0])
+    keep = f >= max(2 * df, 0.1 * f0_hz)
+    for fl in lines_hz:
+        keep &= np.abs(f - fl) > max(2.5 * df, 0.13 * f0_hz)
+    return np.asarray(keep, dtype=np.bool_)
 
 
 def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np.bool_], *, fk: float, f_hi: float,
