@@ -14,6 +14,7 @@ coherent); the phase delay at f is 2π f τ(f) and its error comes from the fit'
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -103,17 +104,29 @@ def residual_transforms(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: f
     """Tapered transforms (X_a, X_b), shape (2, n // 2 + 1), of the records less a quadratic trend and
     the forced lines up to ``f_hi`` + 2 Hz, b aligned on a by ``lag`` samples, over the first ``n``
     samples of the overlap."""
-    w = (2 * np.pi / fs_hz) * np.arange(n, dtype=np.float64)
     fitted = lines_hz[lines_hz <= f_hi + 2.0]
-    At = np.empty((3 + 2 * fitted.size, n))  # the design's columns as rows: contiguous to fill and to multiply
+    At, G, taper = _design(n, float(fs_hz), tuple(fitted.tolist()))
+    ab = np.stack([a[:n], b[lag:lag + n]])
+    # normal equations: a few well-conditioned columns (trend on [-1, 1], lines at least a bin apart)
+    r = ab - np.linalg.lstsq(G, At @ ab.T, rcond=None)[0].T @ At
+    return np.asarray(_fft.rfft(r * taper, recurring=False), dtype=np.complex128)
+
+
+@functools.lru_cache(maxsize=8)
+def _design(n: int, fs_hz: float, lines_hz: tuple[float, ...]) -> tuple[NDArray[np.float64], ...]:
+    """The design of :func:`residual_transforms` over ``n`` samples (its columns as rows: a quadratic
+    trend on [-1, 1] and each line's cos and sin), its Gram matrix, and the taper; read-only (the two
+    halves of a record, and the pairs of one recording, share them)."""
+    w = (2 * np.pi / fs_hz) * np.arange(n, dtype=np.float64)
+    At = np.empty((3 + 2 * len(lines_hz), n))  # contiguous rows to fill and to multiply
     At[0] = 1.0
     At[1] = np.linspace(-1.0, 1.0, n)
     np.multiply(At[1], At[1], out=At[2])
-    _fill_line_rows(At[3:], w, fitted)
-    ab = np.stack([a[:n], b[lag:lag + n]])
-    # normal equations: a few well-conditioned columns (trend on [-1, 1], lines at least a bin apart)
-    r = ab - np.linalg.lstsq(At @ At.T, At @ ab.T, rcond=None)[0].T @ At
-    return np.asarray(_fft.rfft(r * _tukey(n, 0.1), recurring=False), dtype=np.complex128)
+    _fill_line_rows(At[3:], w, np.asarray(lines_hz, dtype=np.float64))
+    out = (At, At @ At.T, _tukey(n, 0.1))
+    for x in out:
+        x.flags.writeable = False
+    return out
 
 
 def _fill_line_rows(rows: NDArray[np.float64], w: NDArray[np.float64], lines_hz: NDArray[np.float64]) -> None:
@@ -197,9 +210,20 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     tau0 = lag / fs_hz
     knots = np.unique(np.asarray(targets_hz if knots_hz is None else knots_hz, dtype=np.float64))
     lines_rad = np.full(len(targets_hz), np.nan) if line_phase_rad is None else np.asarray(line_phase_rad, dtype=float)
-    return [_fit_one(f, S, keep, fk=float(fk), f_hi=float(fk) + 0.75 * f0_hz, tau0=tau0, max_dispersion=max_dispersion,
-                     knots_hz=knots, count_lr=count_lr, line_rad=float(lr))
-            for fk, lr in zip(targets_hz, lines_rad, strict=True)]
+    fhi = np.asarray(targets_hz, dtype=np.float64) + 0.75 * f0_hz
+    # every target's bins are those of the widest band up to its own top
+    idx = np.flatnonzero(keep & (f <= float(np.max(fhi))) & (np.abs(S) > 0))
+    ff, ph = f[idx], np.angle(S[idx])  # residual phase −2π f (τ − lag) after the alignment
+    n_bins = np.searchsorted(ff, fhi, side="right")
+    fitted = np.flatnonzero(n_bins >= MIN_FIT_BINS)
+    out: list[DelayFit | None] = [None] * len(targets_hz)
+    if fitted.size:
+        fits = _fit_targets(ff, ph, n_bins[fitted], np.asarray(targets_hz, dtype=np.float64)[fitted], fhi[fitted],
+                            df=float(f[1] - f[0]), tau0=tau0, max_dispersion=max_dispersion, knots_hz=knots,
+                            count_lr=count_lr, line_rad=lines_rad[fitted])
+        for i, d in zip(fitted, fits, strict=True):
+            out[i] = d
+    return out
 
 
 def fit_bins(f: NDArray[np.float64], *, f0_hz: float, lines_hz: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -212,20 +236,64 @@ def fit_bins(f: NDArray[np.float64], *, f0_hz: float, lines_hz: NDArray[np.float
     return np.asarray(keep, dtype=np.bool_)
 
 
-def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np.bool_], *, fk: float, f_hi: float,
-             tau0: float, max_dispersion: float, knots_hz: NDArray[np.float64], count_lr: bool,
-             line_rad: float) -> DelayFit | None:
-    """:func:`fit_phase_delay` at one target: grid search, Gauss–Newton, the phase delay and its 1σ."""
-    idx = np.flatnonzero(keep & (f <= f_hi) & (np.abs(S) > 0))
-    if idx.size < MIN_FIT_BINS:
-        return None
-    ff = f[idx]
-    ph = np.angle(S[idx])     # residual phase −2π f (τ − lag) after the alignment
+def _fit_targets(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray[np.intp],
+                 targets_hz: NDArray[np.float64], f_hi: NDArray[np.float64], *, df: float, tau0: float,
+                 max_dispersion: float, knots_hz: NDArray[np.float64], count_lr: bool,
+                 line_rad: NDArray[np.float64]) -> list[DelayFit]:
+    """:func:`fit_phase_delay` at each target, its band the first ``n_bins`` bins of ``ff`` (residual
+    phases ``ph``): grid search, Gauss–Newton (the straight and the curved delay of every target as
+    one problem each), the phase delay and its 1σ."""
+    grid = [_grid_start(ff[:n], ph[:n], df=df, f_hi=float(fh), tau0=tau0, max_dispersion=max_dispersion)
+            for n, fh in zip(n_bins, f_hi, strict=True)]
+    fc = np.array([0.5 * float(ff[0] + ff[n - 1]) for n in n_bins])
+    x, xk = ff[None, :] - fc[:, None], targets_hz - fc  # f − f_c at the bins and at the targets
+    ones = np.ones_like(x)
+    lins = _gauss_newton(ff, ph, n_bins, np.stack([ones, x], axis=2), np.array([g[0] for g in grid]),
+                         fk=targets_hz, basis_at_target=np.column_stack([np.ones_like(xk), xk]))
+    quads = _gauss_newton(ff, ph, n_bins, np.stack([ones, x, x * x], axis=2),
+                          np.column_stack([np.array([m.params for m in lins]), np.zeros(n_bins.size)]),
+                          fk=targets_hz, basis_at_target=np.column_stack([np.ones_like(xk), xk, xk * xk]))
+    models: list[_Model] = []
+    errs: list[float] = []
+    for i, (n, lin, quad) in enumerate(zip(n_bins, lins, quads, strict=True)):
+        fk = float(targets_hz[i])
+        # the curvature term's change of the phase delay is the linear model's error (strong dispersion);
+        # when the linear model's misfit is many σ and the quadratic's is not, the quadratic one is taken
+        # (the same for the spline after it)
+        use = quad if lin.misfit_sigma > CURVED_MISFIT_SIGMA and _better(quad, lin) else lin
+        err = math.hypot(max(lin.err_rad, quad.err_rad), lin.phase_rad - quad.phase_rad)
+        if use.misfit_sigma > CURVED_MISFIT_SIGMA:
+            # a long record resolves more of τ(f) than a parabola follows: a linear spline with a knot at
+            # each harmonic inside the band; its change of the phase delay joins the error as the
+            # curvature term's did
+            kn, B = _spline_basis(ff[:n], knots_hz, df)
+            if kn.size > 3 and kn[0] < fk < kn[-1]:
+                (spline,) = _gauss_newton(ff[:n], ph[:n], np.array([n]), B[None],
+                                          (lin.params[0] + lin.params[1] * (kn - fc[i]))[None], fk=np.array([fk]),
+                                          basis_at_target=np.array([[np.interp(fk, kn, e) for e in np.eye(kn.size)]]))
+                if _better(spline, use):
+                    err = math.hypot(max(err, spline.err_rad), use.phase_rad - spline.phase_rad)
+                    use = spline
+        models.append(use)
+        errs.append(err)
+    phases = 2 * np.pi * targets_hz * tau0 + np.array([m.phase_rad for m in models])
+    lr = np.full(n_bins.size, math.inf)
+    check = np.flatnonzero([count_lr and m.quality >= MIN_FIT_QUALITY for m in models])
+    if check.size:
+        lr[check] = _count_lrs(ff, ph, n_bins[check], fc[check], [lins[i] for i in check], fk=targets_hz[check],
+                               tau0=tau0, phase_rad=phases[check], smax=np.array([grid[i][1] for i in check]),
+                               line_rad=line_rad[check], knots_hz=knots_hz, df=df)
+    return [DelayFit(float(fk), float(phase), err, m.quality, m.misfit_rad, m.misfit_sigma, float(c))
+            for fk, phase, err, m, c in zip(targets_hz, phases, errs, models, lr, strict=True)]
+
+
+def _grid_start(ff: NDArray[np.float64], ph: NDArray[np.float64], *, df: float, f_hi: float, tau0: float,
+                max_dispersion: float) -> tuple[NDArray[np.float64], float]:
+    """The straight delay's start (d, s) for one band, ph ≈ −2π f (d + s (f − f_c)) with d the residual
+    delay [s] and s its slope [s/Hz], and the largest slope searched: for each of 25 slopes the score
+    over a grid of d an eighth of a cycle apart at f_hi is one inverse FFT over the bins (f = m Δf)."""
     fc = 0.5 * float(ff[0] + ff[-1])
     span = float(ff[-1] - ff[0])
-    # residual delay d: ph ≈ −2π f (d + s (f − f_c)); for each slope s the score over a grid of d
-    # an eighth of a cycle apart at f_hi is one inverse FFT over the bins (f = m Δf)
-    df = float(f[1] - f[0])
     m = np.rint(ff / df).astype(np.int64)
     L = 1 << math.ceil(math.log2(max(8.0 * f_hi / df, float(m[-1] + 1), 16.0)))
     d_grid = np.fft.fftfreq(L, df)
@@ -236,47 +304,26 @@ def _fit_one(f: NDArray[np.float64], S: NDArray[np.complex128], keep: NDArray[np
     U[:, m] = np.exp(1j * (ph[None, :] + 2 * np.pi * ff[None, :] * slopes[:, None] * (ff - fc)[None, :]))
     score = np.where(inside[None, :], np.fft.ifft(U, axis=1).real * (L / ff.size), -2.0)
     i_s, i_d = np.unravel_index(int(np.argmax(score)), score.shape)
-    lin = _gauss_newton(ff, ph, np.column_stack([np.ones_like(ff), ff - fc]),
-                        np.array([float(d_grid[i_d]), float(slopes[i_s])]), fk=fk,
-                        basis_at_target=np.array([1.0, fk - fc]))
-    quad = _gauss_newton(ff, ph, np.column_stack([np.ones_like(ff), ff - fc, (ff - fc) ** 2]),
-                         np.append(lin.params, 0.0), fk=fk, basis_at_target=np.array([1.0, fk - fc, (fk - fc) ** 2]))
-    # the curvature term's change of the phase delay is the linear model's error (strong dispersion);
-    # when the linear model's misfit is many σ and the quadratic's is not, the quadratic one is taken
-    # (the same for the spline after it)
-    use = quad if lin.misfit_sigma > CURVED_MISFIT_SIGMA and _better(quad, lin) else lin
-    err = math.hypot(max(lin.err_rad, quad.err_rad), lin.phase_rad - quad.phase_rad)
-    if use.misfit_sigma > CURVED_MISFIT_SIGMA:
-        # a long record resolves more of τ(f) than a parabola follows: a linear spline with a knot at
-        # each harmonic inside the band; its change of the phase delay joins the error as the
-        # curvature term's did
-        kn, B = _spline_basis(ff, knots_hz, df)
-        if kn.size > 3 and kn[0] < fk < kn[-1]:
-            spline = _gauss_newton(ff, ph, B, lin.params[0] + lin.params[1] * (kn - fc), fk=fk,
-                                   basis_at_target=np.array([np.interp(fk, kn, e) for e in np.eye(kn.size)]))
-            if _better(spline, use):
-                err = math.hypot(max(err, spline.err_rad), use.phase_rad - spline.phase_rad)
-                use = spline
-    phase = 2 * np.pi * fk * tau0 + use.phase_rad
-    lr = (_count_lr(ff, ph, fc, lin, fk=fk, tau0=tau0, phase_rad=phase, smax=smax, line_rad=line_rad,
-                    knots_hz=knots_hz, df=df)
-          if count_lr and use.quality >= MIN_FIT_QUALITY else math.inf)
-    return DelayFit(float(fk), float(phase), float(err), use.quality, use.misfit_rad, use.misfit_sigma, lr)
+    return np.array([float(d_grid[i_d]), float(slopes[i_s])]), smax
 
 
-def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: _Model, *, fk: float, tau0: float,
-              phase_rad: float, smax: float, line_rad: float, knots_hz: NDArray[np.float64], df: float) -> float:
-    """:attr:`DelayFit.count_lr`: a linear spline with knots at the band's ends, the harmonics inside it
-    and the target, its value at the target held at each count the forced line allows (``line_rad``
-    plus whole cycles; about the reported ``phase_rad`` where the line is unknown): the one nearest
-    ``phase_rad`` and one and two cycles above and below. The other knots are refitted for each,
-    the bins at the straight fit's weights (divided by its χ²/dof when above 1), from the better of
-    two starts (the straight fit moved by the same delay, and the straight delay through the held
-    value whose slope fits best), each knot then moved to its best value within one of its cycles
-    and half the bulk delay (:func:`_scan_knots`: the objective has a maximum near each of a knot's
-    counts), then refined (:func:`_fixed_weight_fits`). ln P = Σ w cos(residual) less the bend
-    penalty of :data:`MAX_DELAY_BEND`; returns the nearest count's 2 Δ ln P over the best of the
-    others.
+def _count_lrs(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray[np.intp], fc: NDArray[np.float64],
+               lins: list[_Model], *, fk: NDArray[np.float64], tau0: float, phase_rad: NDArray[np.float64],
+               smax: NDArray[np.float64], line_rad: NDArray[np.float64], knots_hz: NDArray[np.float64],
+               df: float) -> NDArray[np.float64]:
+    """:attr:`DelayFit.count_lr` of each target (its band the first ``n_bins`` bins of ``ff``, its
+    straight fit ``lins``, its phase delay ``phase_rad`` and forced line ``line_rad``): a linear spline
+    with knots at the band's ends, the harmonics inside it and the target, its value at the target
+    held at each count the forced line allows (``line_rad`` plus whole cycles; about the reported
+    ``phase_rad`` where the line is unknown): the one nearest ``phase_rad`` and one and two cycles
+    above and below. The other knots are refitted for each, the bins at the straight fit's weights
+    (divided by its χ²/dof when above 1), from the better of two starts (the straight fit moved by the
+    same delay, and the straight delay through the held value whose slope fits best), each knot then
+    moved to its best value within one of its cycles and half the bulk delay (:func:`_scan_knots`:
+    the objective has a maximum near each of a knot's counts), then refined
+    (:func:`_fixed_weight_fits`). ln P = Σ w cos(residual) less the bend penalty of
+    :data:`MAX_DELAY_BEND`; returns each nearest count's 2 Δ ln P over the best of the others (−∞
+    where the band has no bins on one side of the target: nothing tells its counts apart).
 
     A straight delay cannot bend where a strongly dispersive τ(f) does; it then follows the wrapped
     phases with slips of whole cycles in the gaps around the lines, and its own error (0.04 cycles)
@@ -284,9 +331,64 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
     a fit that is off the line by a fraction of a cycle from favouring its own value; the second
     start finds a count whose τ(f) bends away from the straight fit's; the bend penalty keeps the spline
     physical (a few bins between the lines would let a delay that bends by a whole cycle between two
-    harmonics fit about as well as the true one)."""
-    if not ff[0] < fk < ff[-1]:
-        return -math.inf  # no bins on one side of the target: nothing tells its counts apart
+    harmonics fit about as well as the true one).
+
+    All targets' counts are refined as one problem, each padded to the widest band and the most knots
+    with bins of no weight and knots that nothing moves (:func:`_fixed_weight_fits`)."""
+    out = np.full(n_bins.size, -math.inf)
+    probs = [(i, _count_problem(ff[:n], ph[:n], float(fc[i]), lins[i], fk=float(fk[i]), tau0=tau0,
+                                phase_rad=float(phase_rad[i]), smax=float(smax[i]), line_rad=float(line_rad[i]),
+                                knots_hz=knots_hz, df=df))
+             for i, n in enumerate(n_bins) if ff[0] < fk[i] < ff[n - 1]]
+    if not probs:
+        return out
+    c = len(HELD_COUNTS)
+    F, nb = c * len(probs), max(int(n_bins[i]) for i, _ in probs)
+    M, P = max(pr.J.shape[1] for _, pr in probs), max(pr.A.shape[0] for _, pr in probs)
+    ph_h, w, J, A = np.zeros((F, nb)), np.zeros((F, nb)), np.zeros((F, nb, M)), np.zeros((F, P, M))
+    a = np.full((F, P), -1.0)  # padded bounds that always hold
+    starts, half_range = np.zeros((2, F, M)), np.zeros((F, M))
+    for t, (_, pr) in enumerate(probs):
+        rows = slice(c * t, c * (t + 1))
+        n, m, pn = pr.ph_held.shape[1], pr.J.shape[1], pr.A.shape[0]
+        ph_h[rows, :n], w[rows, :n], J[rows, :n, :m], A[rows, :pn, :m] = pr.ph_held, pr.w, pr.J, pr.A
+        a[rows, :pn], starts[:, rows, :m], half_range[rows, :m] = pr.a_held, pr.starts, pr.half_range_s
+    take = _objective(ph_h, J, starts[1], w, A=A, a=a) > _objective(ph_h, J, starts[0], w, A=A, a=a)
+    q0 = _scan_knots(ph_h, J, np.where(take[:, None], starts[1], starts[0]), w, A=A, a=a, half_range_s=half_range)
+    _, lnp = _fixed_weight_fits(ph_h, J, q0, w, A=A, a=a)
+    lnp = lnp.reshape(len(probs), c)
+    out[[i for i, _ in probs]] = np.min(2.0 * (lnp[:, :1] - lnp[:, 1:]), axis=1)
+    return out
+
+
+HELD_COUNTS = np.array([0.0, 1.0, -1.0, 2.0, -2.0])
+"""Counts the count check holds, in cycles from the nearest one (:func:`_count_lrs`)."""
+
+
+class _CountProblem(NamedTuple):
+    """One target's problem in :func:`_count_lrs`: the other knots' fit with the target's knot held
+    at each count of :data:`HELD_COUNTS`."""
+
+    ph_held: NDArray[np.float64]
+    """Residual phases less the held knot's part, one row per count [rad]."""
+    J: NDArray[np.float64]
+    """−2π f times the other knots' hat functions at the bins."""
+    A: NDArray[np.float64]
+    """Bend bounds on the other knots (:func:`bend_rows`), in units of the bend's softness."""
+    a_held: NDArray[np.float64]
+    """The bounds' offsets with the held knot, one row per count."""
+    starts: NDArray[np.float64]
+    """The straight fit moved by the held delay, and the best straight delay through it (2, counts, knots)."""
+    half_range_s: NDArray[np.float64]
+    """Each other knot's scan range: ±1 cycle of its own frequency, at most ±half the bulk delay [s]."""
+    w: NDArray[np.float64]
+    """The bins' weights: the straight fit's, divided by its χ²/dof when above 1."""
+
+
+def _count_problem(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: _Model, *, fk: float,
+                   tau0: float, phase_rad: float, smax: float, line_rad: float, knots_hz: NDArray[np.float64],
+                   df: float) -> _CountProblem:
+    """The count check's problem at one target (:func:`_count_lrs`)."""
     kn, B = _spline_basis(ff, knots_hz, df, also_hz=fk)
     j = int(np.searchsorted(kn, fk))
     w = lin.weights / max(lin.chi2_red, 1.0)
@@ -299,26 +401,20 @@ def _count_lr(ff: NDArray[np.float64], ph: NDArray[np.float64], fc: float, lin: 
         # the counts the line allows: its wrapped phase plus whole cycles, the one nearest the
         # reported phase delay first
         phase_rad = line_rad + 2 * np.pi * round((phase_rad - line_rad) / (2 * np.pi))
-    held = phase_rad / (2 * np.pi * fk) - tau0 + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
+    held = phase_rad / (2 * np.pi * fk) - tau0 + HELD_COUNTS / fk
     others = np.arange(kn.size) != j
-    Ao, a_held = A[:, others] / scale, (a[None, :] + held[:, None] * A[None, :, j]) / scale
-    ph_held = ph[None, :] - held[:, None] * J[None, :, j]
     # two starts per count, the better one refined: the straight fit moved by the same delay everywhere,
     # and the straight delay through the held value whose slope (within twice the grid search's)
-    # fits best, for a count whose τ(f) bends away from the straight fit's
+    # fits best, for a count whose τ(f) bends away from the straight fit's: Σ w cos(ph + 2π f (d + s (f − f_k)))
+    # for every held d and slope s as one product of the bins' phasors
     slopes = np.linspace(-2 * smax, 2 * smax, 49)
-    arg = ph + 2 * np.pi * ff * (held[:, None, None] + slopes[None, :, None] * (ff - fk))
-    s_best = slopes[np.argmax(np.sum(w * np.cos(arg), axis=2), axis=1)]
+    lhs = w * np.exp(1j * (ph[None, :] + 2 * np.pi * ff[None, :] * held[:, None]))
+    s_best = slopes[np.argmax((lhs @ np.exp((2j * np.pi) * (ff * (ff - fk))[:, None] * slopes[None, :])).real, axis=1)]
     moved = p0[others][None, :] + (held - d_lin)[:, None]
     straight = held[:, None] + s_best[:, None] * (kn[others] - fk)[None, :]
-    Jo = J[:, others]
-    take = _objective(ph_held, Jo, straight, w, A=Ao, a=a_held) > _objective(ph_held, Jo, moved, w, A=Ao, a=a_held)
-    # every knot scanned over ±1 cycle of its own frequency, at most ±half the bulk delay
-    q0 = _scan_knots(ph_held, Jo, np.where(take[:, None], straight, moved), w, A=Ao, a=a_held,
-                     half_range_s=np.minimum(0.5 * max(tau0, 0.1 / fk), 1.0 / kn[others]))
-    _, lnp = _fixed_weight_fits(ph_held, Jo, q0, w, A=Ao, a=a_held)
-    best, alt = lnp[0], lnp[1:]
-    return float(np.min(2.0 * (best - alt)))
+    return _CountProblem(ph[None, :] - held[:, None] * J[None, :, j], J[:, others], A[:, others] / scale,
+                         (a[None, :] + held[:, None] * A[None, :, j]) / scale, np.stack([moved, straight]),
+                         np.minimum(0.5 * max(tau0, 0.1 / fk), 1.0 / kn[others]), w)
 
 
 def bend_rows(kn: NDArray[np.float64], tau0: float, *, scale_s: float) -> tuple[NDArray[np.float64],
@@ -359,50 +455,87 @@ def _fixed_weight_fits(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDAr
     ``q0``: Newton steps with the gradient Σ w sin(residual) J, the curvature of the bins whose
     residual is within ±π/2 (the others', negative, left out: the step stays an ascent direction),
     halved while they do not increase the objective; a fit stops moving once converged. ``w`` is one
-    weight per bin, or a row of them per fit. Returns the maximising q and the maxima (shapes
-    (fits, params), (fits,))."""
+    weight per bin, or a row of them per fit; J (bins, params) and A (penalties, params) are shared,
+    or one per fit (a leading axis of fits; a parameter that neither moves, padding, stays put).
+    Returns the maximising q and the maxima (shapes (fits, params), (fits,))."""
     q = q0.astype(np.float64).copy()
     best = _objective(ph, J, q, w, A=A, a=a)
     moving = np.ones(q.shape[0], dtype=bool)
+    m = q.shape[1]
+    # N = Jᵀ diag(curv) J + Aᵀ diag(active) A as products with the rows' outer products J_b J_bᵀ
+    JJ, AA = _outer_rows(J), _outer_rows(A)
+    # parameters of a per-fit J and A that move nothing: unit curvature keeps N invertible, their step 0
+    idle = (~(np.any(J != 0, axis=1) | np.any(A != 0, axis=1)))[:, :, None] * np.eye(m) if J.ndim == 3 else None
     for _ in range(12):
         i = np.flatnonzero(moving)
         wi, phi, ai, qi = (w if w.ndim == 1 else w[i]), ph[i], a[i], q[i]
-        res = phi - qi @ J.T
-        c = np.maximum(qi @ A.T + ai, 0.0)  # the penalties beyond their bound
+        Ji, Ai, JJi, AAi = (J, A, JJ, AA) if J.ndim == 2 else (J[i], A[i], JJ[i], AA[i])
+        res = phi - _times(Ji, qi)
+        c = np.maximum(_times(Ai, qi) + ai, 0.0)  # the penalties beyond their bound
         curv = wi * np.maximum(np.cos(res), 0.05)  # a floor keeps N positive definite
-        N = (J.T[None] * curv[:, None, :]) @ J + (A.T[None] * (c > 0)[:, None, :]) @ A
-        step = _solve_each(N, (wi * np.sin(res)) @ J - c @ A)
+        N = (_t_times(JJi, curv) + _t_times(AAi, (c > 0).astype(np.float64))).reshape(i.size, m, m)
+        if idle is not None:
+            N += idle[i]
+        step = _solve_each(N, _t_times(Ji, wi * np.sin(res)) - _t_times(Ai, c))
         for _halving in range(4):
             trial = qi + step
-            value = _objective(phi, J, trial, wi, A=A, a=ai)
+            value = _objective(phi, Ji, trial, wi, A=Ai, a=ai)
             up = value >= best[i]
             if up.all():
                 break
             step[~up] *= 0.5
         q[i[up]], best[i[up]] = trial[up], value[up]
         # converged when no bin moves by 0.01 rad: ln P is then within about 1e-4 w per bin of its maximum
-        moving[i[~up | (np.max(np.abs(step @ J.T), axis=1) < 1e-2)]] = False
+        moving[i[~up | (np.max(np.abs(_times(Ji, step)), axis=1) < 1e-2)]] = False
         if not moving.any():
             break
     return q, best
+
+
+def _outer_rows(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Each row's outer product M_r M_rᵀ, flattened: shape (rows, params²), or (fits, rows, params²)."""
+    return (M[..., :, None] * M[..., None, :]).reshape(*M.shape[:-1], M.shape[-1] ** 2)
+
+
+def _times(M: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """M q_i for each row q_i of ``q`` (fits, params): M shared (rows, params) or one per fit."""
+    return q @ M.T if M.ndim == 2 else (M @ q[:, :, None])[:, :, 0]
+
+
+def _t_times(M: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Mᵀ v_i for each row v_i of ``v`` (fits, rows): M shared (rows, params) or one per fit."""
+    return v @ M if M.ndim == 2 else (v[:, None, :] @ M)[:, 0, :]
 
 
 def _scan_knots(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.float64], w: NDArray[np.float64], *,
                 A: NDArray[np.float64], a: NDArray[np.float64], half_range_s: NDArray[np.float64],
                 points: int = 13, sweeps: int = 2) -> NDArray[np.float64]:
     """Starts for :func:`_fixed_weight_fits`: each knot of each fit in turn moved to the best of
-    ``points`` values within ±``half_range_s`` [s] of its own, ``sweeps`` times over the knots. A knot
-    at f_i scanned over ±1/f_i reaches the maxima of the objective at its neighbouring counts, which
-    Newton steps from one start do not: on synthetic bands with 0.3–0.9 rad of phase noise per bin,
-    the refined result matched a derivative-free optimum in 72 of 72 cases with the scan, in 40
-    without it."""
+    ``points`` values within ±``half_range_s`` [s] of its own (one per knot, or a row per fit; 0: not
+    scanned), ``sweeps`` times over the knots. A knot at f_i scanned over ±1/f_i reaches the maxima of
+    the objective at its neighbouring counts, which Newton steps from one start do not: on synthetic
+    bands with 0.3–0.9 rad of phase noise per bin, the refined result matched a derivative-free
+    optimum in 72 of 72 cases with the scan, in 40 without it."""
     q = q0.astype(np.float64).copy()
     fits, m = q.shape
     grid = np.linspace(-1.0, 1.0, points)
+    half = np.broadcast_to(half_range_s, (fits, m))
+    if J.ndim == 3:  # one J per fit: all points of all fits as one problem, on the bins knot k moves in any
+        moved = np.any(J != 0, axis=0)
+        for k in np.tile(np.flatnonzero(np.any(half > 0, axis=0)), sweeps):
+            nz = np.flatnonzero(moved[:, k])
+            band = slice(int(nz[0]), int(nz[-1]) + 1) if nz.size else slice(0, 0)
+            Q = np.repeat(q[:, None, :], points, axis=1)
+            Q[:, :, k] += grid[None, :] * half[:, k, None]
+            res = ph[:, None, band] - Q @ np.swapaxes(J[:, band], 1, 2)
+            c = np.maximum(Q @ np.swapaxes(A, 1, 2) + a[:, None, :], 0.0)
+            value = (np.cos(res) @ w[:, band, None])[:, :, 0] - 0.5 * np.sum(c * c, axis=2)
+            q[:, k] = Q[np.arange(fits), np.argmax(value, axis=1), k]
+        return q
     rows = np.repeat(np.arange(fits), points)
-    for k in np.tile(np.flatnonzero(half_range_s > 0), sweeps):
+    for k in np.tile(np.flatnonzero(np.any(half > 0, axis=0)), sweeps):
         Q = np.repeat(q, points, axis=0)
-        Q[:, k] += np.tile(grid * half_range_s[k], fits)
+        Q[:, k] += (grid[None, :] * half[:, k, None]).ravel()
         near = np.flatnonzero(J[:, k])  # the bins knot k moves; the others add the same to every value
         value = _objective(ph[rows][:, near], J[near], Q, w[near], A=A, a=a[rows]).reshape(fits, points)
         q[:, k] = Q.reshape(fits, points, m)[np.arange(fits), np.argmax(value, axis=1), k]
@@ -412,8 +545,8 @@ def _scan_knots(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.
 def _objective(ph: NDArray[np.float64], J: NDArray[np.float64], q: NDArray[np.float64], w: NDArray[np.float64], *,
                A: NDArray[np.float64], a: NDArray[np.float64]) -> NDArray[np.float64]:
     """Σ w cos(ph_i − J q_i) − ½ Σ max(A q_i + a_i, 0)² of each row i (the objective of :func:`_fixed_weight_fits`)."""
-    c = np.maximum(q @ A.T + a, 0.0)
-    cos = np.cos(ph - q @ J.T)
+    c = np.maximum(_times(A, q) + a, 0.0)
+    cos = np.cos(ph - _times(J, q))
     fit = cos @ w if w.ndim == 1 else np.einsum("fb,fb->f", cos, w)
     return np.asarray(fit - 0.5 * np.einsum("fs,fs->f", c, c), dtype=np.float64)
 
@@ -432,33 +565,51 @@ def _better(curved: _Model, straight: _Model) -> bool:
     return curved.misfit_sigma <= CURVED_MISFIT_SIGMA or curved.misfit_sigma < straight.misfit_sigma / 2
 
 
-def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], basis: NDArray[np.float64],
-                  p0: NDArray[np.float64], *, fk: float, basis_at_target: NDArray[np.float64]) -> _Model:
-    """The fit of the residual phase ph ≈ −2π f Σ_j p_j B_j(f) (``basis`` B at the bins, and at target fk),
-    bins weighted by the inverse circular variance of their neighbours' residuals, the covariance
-    scaled by the Birge ratio when χ²/dof > 1."""
+def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray[np.intp],
+                  basis: NDArray[np.float64], p0: NDArray[np.float64], *, fk: NDArray[np.float64],
+                  basis_at_target: NDArray[np.float64]) -> list[_Model]:
+    """Fits i = 0 … K − 1 of the residual phase ph ≈ −2π f Σ_j p_j B_ij(f) on the first ``n_bins[i]``
+    bins (``basis`` B, shape (K, bins, params), and at the targets ``fk``), the bins weighted by the
+    inverse circular variance of their neighbours' residuals, the covariance scaled by the Birge
+    ratio when χ²/dof > 1; solved together, each fit stopping once converged."""
+    K, nb, P = basis.shape
+    inband = np.arange(nb)[None, :] < n_bins[:, None]
+    J = (-2 * np.pi * ff)[None, :, None] * basis * inband[:, :, None]  # no rows beyond a fit's band
+    halves = [max(1, min(8, (int(n) - 1) // 4)) for n in n_bins]
+    kerns = [np.full(2 * h + 1, 1.0 / (2 * h + 1)) for h in halves]
     p = p0.astype(np.float64).copy()
-    J = -2 * np.pi * ff[:, None] * basis
-    half = max(1, min(8, (ff.size - 1) // 4))
-    kern = np.full(2 * half + 1, 1.0 / (2 * half + 1))
+    w, N = np.zeros((K, nb)), np.zeros((K, P, P))
+    act = np.arange(K)
     for _ in range(5):
-        e = np.exp(1j * (ph - J @ p))
-        R = np.minimum(np.maximum(np.abs(np.convolve(e, kern, mode="same")), 1e-3), 0.999)
-        w = 1.0 / np.minimum(np.maximum(-2.0 * np.log(R), 1e-4), 10.0)
-        Jw = J * w[:, None]
-        step = _solve(J.T @ Jw, np.angle(e) @ Jw)  # the weighted normal equations
-        p += step
-        if np.abs(J @ step).max() < 1e-3:  # converged: no bin's phase moves by 1e-3 rad (1.6e-4 cycle)
+        Ja = J[act]
+        e = np.exp(1j * (ph[None, :] - (Ja @ p[act][:, :, None])[:, :, 0]))
+        R = np.ones((act.size, nb))
+        for r, fit in enumerate(act.tolist()):
+            R[r, : n_bins[fit]] = np.abs(np.convolve(e[r, : n_bins[fit]], kerns[fit], mode="same"))
+        R = np.minimum(np.maximum(R, 1e-3), 0.999)
+        wa = inband[act] / np.minimum(np.maximum(-2.0 * np.log(R), 1e-4), 10.0)
+        Jw = Ja * wa[:, :, None]
+        Na = np.swapaxes(Ja, 1, 2) @ Jw
+        step = _solve_each(Na, (np.angle(e)[:, None, :] @ Jw)[:, 0, :])  # the weighted normal equations
+        p[act] += step
+        w[act], N[act] = wa, Na
+        # converged: no bin's phase moves by 1e-3 rad (1.6e-4 cycle)
+        act = act[np.abs(Ja @ step[:, :, None])[:, :, 0].max(axis=1) >= 1e-3]
+        if not act.size:
             break
-    e = np.exp(1j * (ph - J @ p))
-    res = np.angle(e)
-    chi2 = float(np.sum(w * res**2)) / max(ff.size - p.size, 1)
-    g = 2 * np.pi * fk * basis_at_target
+    e = np.exp(1j * (ph[None, :] - (J @ p[:, :, None])[:, :, 0]))
+    res = np.angle(e) * inband
+    chi2 = np.sum(w * res**2, axis=1) / np.maximum(n_bins - P, 1)
+    g = 2 * np.pi * fk[:, None] * basis_at_target
     # gᵀ (Jᵀ W J)⁻¹ g: the weights as absolute inverse variances
-    var = float(g @ _solve(J.T @ (J * w[:, None]), g)) * max(chi2, 1.0)
-    misfit, misfit_sigma = window_misfit(e, half)
-    return _Model(float(g @ p), math.sqrt(max(var, 0.0)), float(np.mean(np.cos(res))), misfit, misfit_sigma, p, w,
-                  chi2)
+    var = np.einsum("ip,ip->i", g, _solve_each(N, g)) * np.maximum(chi2, 1.0)
+    quality = np.sum(np.cos(res) * inband, axis=1) / n_bins
+    out = []
+    for i, n in enumerate(n_bins.tolist()):
+        misfit, misfit_sigma = window_misfit(e[i, :n], halves[i])
+        out.append(_Model(float(g[i] @ p[i]), math.sqrt(max(float(var[i]), 0.0)), float(quality[i]), misfit,
+                          misfit_sigma, p[i], w[i, :n], float(chi2[i])))
+    return out
 
 
 def window_misfit(e: NDArray[np.complex128], half: int) -> tuple[float, float]:

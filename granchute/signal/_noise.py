@@ -63,7 +63,7 @@ class NoiseSpectra:
     reference: NDArray[np.complex128] | None = None
     frequency_hz: NDArray[np.float64] | None = None
     exclude_hz: tuple[float, ...] = ()
-    _spectra: dict[tuple[int, int], NDArray[np.complex128]] = field(default_factory=dict, repr=False)
+    _spectra: dict[tuple[int, int, int], NDArray[np.complex128]] = field(default_factory=dict, repr=False)
 
     def aligned(self, i: int, j: int, lag: int, k: int) -> tuple[NDArray[np.complex128], NDArray[np.complex128],
                                                                    NDArray[np.float64], float]:
@@ -77,17 +77,23 @@ class NoiseSpectra:
             raise RecordingError("these NoiseSpectra hold no residuals; make them with signal.noise_spectra")
         n = self.residual.shape[1]
         nf = fast_len(max(16, n - lag))
-        # a new length per delay: no FFTW plan per length (planning would dominate).
-        # Probe i's window [0, nf) does not depend on the delay: its spectrum is kept per (i, nf).
-        key = (i, nf)
-        if key not in self._spectra:
-            self._spectra[key] = np.asarray(_fft.rfft(self.residual[i, :nf], recurring=False), dtype=np.complex128)
-        X = np.stack([self._spectra[key],
-                      np.asarray(_fft.rfft(self.residual[j, lag:lag + nf], recurring=False), dtype=np.complex128)])
+        # a new length per delay: no FFTW plan per length (planning would dominate). Each window's
+        # spectrum is kept per (probe, start, length): probe i's [0, nf) for every j, probe j's
+        # [lag, lag + nf) for every harmonic whose fit gives the same delay
+        X = np.stack([self._spectrum(i, 0, nf), self._spectrum(j, lag, nf)])
         q, off, _ = _bins_near(X, self.frequency_hz[k:k + 1], self.reference[[i, j], k:k + 1], self.fs_hz, nf,
                                  half_hz=float(np.max(np.abs(self.offset_hz[k]))), exclude_hz=self.exclude_hz,
                                  shift=lag)
         return q[0, 0], q[1, 0], off[0], nf / n
+
+    def _spectrum(self, p: int, start: int, nf: int) -> NDArray[np.complex128]:
+        """rfft of probe p's residual over samples [start, start + nf), computed once."""
+        assert self.residual is not None
+        key = (p, start, nf)
+        if key not in self._spectra:
+            self._spectra[key] = np.asarray(_fft.rfft(self.residual[p, start:start + nf], recurring=False),
+                                            dtype=np.complex128)
+        return self._spectra[key]
 
 
 def _bins_near(X: NDArray[np.complex128], freqs: NDArray[np.float64], cc: NDArray[np.complex128], fs: float,

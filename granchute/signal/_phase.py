@@ -130,7 +130,7 @@ def cross_spectral_phase(
                  smooth_bins=smooth_bins, f_low_hz=f_low_hz, f_max_hz=f_max_hz)
     lag, significance = _bulk_delay(a, b, band, min_delay_s=min_delay_s)
     # align b on a by that delay, so that what is left to unwrap is a small residual phase
-    S, f, good = _cross_spectrum(a[: a.size - lag], b[lag:], band, "tukey")
+    S, f, good = _cross_spectrum(a[: a.size - lag], b[lag:], band, "tukey")  # the overlap's length follows the delay
     bulk = 2 * np.pi * f * lag / fs_hz
     return _integrate_phase(S, f, good, bulk, smooth_bins=smooth_bins, min_consistency=min_consistency,
                             delay_s=lag / fs_hz, significance=significance)
@@ -181,9 +181,10 @@ def _band(n: int, fs_hz: float, *, exclude_hz: ArrayLike, exclude_halfwidth_hz: 
 
 
 def _cross_spectrum(xa: NDArray[np.float64], xb: NDArray[np.float64], band: _Band,
-                    window: Literal["hann", "tukey"]) -> tuple[NDArray[np.complex128], NDArray[np.float64],
-                                                              NDArray[np.bool_]]:
-    """X_a X_b* of the cubic-detrended, windowed records, its frequencies and the usable bins."""
+                    window: Literal["hann", "tukey"], *, recurring: bool = False) -> tuple[
+                        NDArray[np.complex128], NDArray[np.float64], NDArray[np.bool_]]:
+    """X_a X_b* of the cubic-detrended, windowed records, its frequencies and the usable bins
+    (``recurring``: the records' length recurs, as a whole record's does, and gets an FFTW plan)."""
     from granchute import fft as _fft
 
     n = fast_len(xa.size)
@@ -192,7 +193,7 @@ def _cross_spectrum(xa: NDArray[np.float64], xb: NDArray[np.float64], band: _Ban
     ab = np.stack([xa[:n], xb[:n]], axis=1)
     coef = legendre_fit(V, ab)
     w = np.hanning(n) if window == "hann" else _tukey(n, 0.1)
-    X = _fft.rfft((ab - V @ coef).T * w, recurring=False)  # the overlap's length follows the delay
+    X = _fft.rfft((ab - V @ coef).T * w, recurring=recurring)
     S = X[0] * np.conj(X[1])
     f = np.arange(S.size) * (band.fs_hz / n)
     if band.top_hz is not None:
@@ -214,7 +215,7 @@ def _bulk_delay(a: NDArray[np.float64], b: NDArray[np.float64], band: _Band, *,
     the search over a wave half as strong. (The correlation's odd part r(τ) − r(−τ), from which
     the even common-mode peak drops out exactly, was tried: its noise is √2 larger and it found the
     wave less often, 4 in 6 records against 6 in 6 with lamp noise 1.5x the wave's.)"""
-    S0, freq, g0 = _cross_spectrum(a, b, band, "hann")
+    S0, freq, g0 = _cross_spectrum(a, b, band, "hann", recurring=True)
     nfull = fast_len(a.size)
     G = np.zeros(nfull // 2 + 1, dtype=np.complex128)
     with np.errstate(invalid="ignore", divide="ignore"):
