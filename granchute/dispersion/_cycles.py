@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from granchute._numerics import wrap_phase
 from granchute.dispersion._coherent_fit import fit_coherent_delay
-from granchute.dispersion._delay_fit import MIN_FIT_QUALITY, DelayFit, fit_phase_delay
+from granchute.dispersion._delay_fit import MIN_FIT_QUALITY, DelayFit, fit_phase_delay, fit_phase_delay_parts
 from granchute.dispersion._strategies import (
     CYCLE_STRATEGIES,
     DEFAULT_SPEED_GUESS_REL_ERR,
@@ -139,8 +139,9 @@ class _BroadbandPhases:
             halves: list[list[DelayFit | None]] = [[None] * len(whole), [None] * len(whole)]
             if usable:
                 kw["targets_hz"], kw["count_lr"] = self._freqs[usable], False  # the halves only must not contradict
-                for h, c in enumerate((slice(0, n), slice(n, 2 * n))):
-                    for k, d in zip(usable, fit_phase_delay(a[c], b[c], fs, **kw), strict=True):  # type: ignore[arg-type]
+                parts = [(a[c], b[c]) for c in (slice(0, n), slice(n, 2 * n))]
+                for h, part in enumerate(fit_phase_delay_parts(parts, fs, **kw)):  # type: ignore[arg-type]
+                    for k, d in zip(usable, part, strict=True):
                         halves[h][k] = d
             self._fits[p] = (whole, *halves)
         return self._fits[p]

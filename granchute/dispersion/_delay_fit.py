@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -25,7 +26,7 @@ from granchute import fft as _fft
 from granchute.fft import fast_length_below
 from granchute.signal import _tukey
 
-__all__ = ["DelayFit", "fit_phase_delay"]
+__all__ = ["DelayFit", "fit_phase_delay", "fit_phase_delay_parts"]
 
 MIN_FIT_BINS = 8
 """Fewest usable bins a delay fit runs on."""
@@ -197,32 +198,57 @@ def fit_phase_delay(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: float
     list of DelayFit or None
         One per target; None where too few bins are usable.
     """
+    return fit_phase_delay_parts([(a, b)], fs_hz, delay_s=delay_s, f0_hz=f0_hz, targets_hz=targets_hz,
+                                 lines_hz=lines_hz, max_dispersion=max_dispersion, knots_hz=knots_hz,
+                                 count_lr=count_lr, line_phase_rad=line_phase_rad)[0]
+
+
+def fit_phase_delay_parts(parts: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]], fs_hz: float, *,
+                          delay_s: float, f0_hz: float, targets_hz: NDArray[np.float64],
+                          lines_hz: NDArray[np.float64], max_dispersion: float = 0.3,
+                          knots_hz: NDArray[np.float64] | None = None, count_lr: bool = True,
+                          line_phase_rad: NDArray[np.float64] | None = None) -> list[list[DelayFit | None]]:
+    """:func:`fit_phase_delay` of each record pair (a, b) of ``parts`` (the halves of a record), the
+    pairs of one length and bins fitted as one problem; one list per part."""
+    if len({a.size for a, _ in parts}) > 1:
+        return [fit_phase_delay_parts([p], fs_hz, delay_s=delay_s, f0_hz=f0_hz, targets_hz=targets_hz,
+                                      lines_hz=lines_hz, max_dispersion=max_dispersion, knots_hz=knots_hz,
+                                      count_lr=count_lr, line_phase_rad=line_phase_rad)[0] for p in parts]
+    none: list[DelayFit | None] = [None] * len(targets_hz)
+    size = parts[0][0].size
     lag = max(0, round(delay_s * fs_hz))
-    if not lag < a.size // 2:
-        return [None] * len(targets_hz)
-    f_hi_all = float(np.max(targets_hz)) + 0.75 * f0_hz
-    n = fast_length_below(a.size - lag)  # the overlap cut to a fast length (1.6 % shorter on average)
+    if not lag < size // 2:
+        return [list(none) for _ in parts]
+    targets = np.asarray(targets_hz, dtype=np.float64)
+    fhi = targets + 0.75 * f0_hz
+    n = fast_length_below(size - lag)  # the overlap cut to a fast length (1.6 % shorter on average)
     f = np.fft.rfftfreq(n, 1.0 / fs_hz).astype(np.float64)
-    keep = fit_bins(f, f0_hz=f0_hz, lines_hz=lines_hz)
-    if np.count_nonzero(keep & (f <= f_hi_all)) < MIN_FIT_BINS:
-        return [None] * len(targets_hz)  # the overlap is too short to resolve the band between the lines
-    S = _residual_spectrum(a, b, fs_hz, lag, n, lines_hz=np.asarray(lines_hz, dtype=np.float64), f_hi=f_hi_all)
-    tau0 = lag / fs_hz
-    knots = np.unique(np.asarray(targets_hz if knots_hz is None else knots_hz, dtype=np.float64))
-    lines_rad = np.full(len(targets_hz), np.nan) if line_phase_rad is None else np.asarray(line_phase_rad, dtype=float)
-    fhi = np.asarray(targets_hz, dtype=np.float64) + 0.75 * f0_hz
+    lines = np.asarray(lines_hz, dtype=np.float64)
+    keep = fit_bins(f, f0_hz=f0_hz, lines_hz=lines) & (f <= float(np.max(fhi)))
+    if np.count_nonzero(keep) < MIN_FIT_BINS:
+        return [list(none) for _ in parts]  # the overlap is too short to resolve the band between the lines
+    S = [_residual_spectrum(a, b, fs_hz, lag, n, lines_hz=lines, f_hi=float(np.max(fhi))) for a, b in parts]
     # every target's bins are those of the widest band up to its own top
-    idx = np.flatnonzero(keep & (f <= float(np.max(fhi))) & (np.abs(S) > 0))
-    ff, ph = f[idx], np.angle(S[idx])  # residual phase −2π f (τ − lag) after the alignment
+    idx = [np.flatnonzero(keep & (np.abs(s) > 0)) for s in S]
+    if any(i.size != idx[0].size or np.any(i != idx[0]) for i in idx[1:]):  # a part with empty bins of its own
+        return [fit_phase_delay_parts([p], fs_hz, delay_s=delay_s, f0_hz=f0_hz, targets_hz=targets_hz,
+                                      lines_hz=lines_hz, max_dispersion=max_dispersion, knots_hz=knots_hz,
+                                      count_lr=count_lr, line_phase_rad=line_phase_rad)[0] for p in parts]
+    ff = f[idx[0]]
+    ph = np.angle(np.stack([s[idx[0]] for s in S]))  # residual phase −2π f (τ − lag) after the alignment
     n_bins = np.searchsorted(ff, fhi, side="right")
     fitted = np.flatnonzero(n_bins >= MIN_FIT_BINS)
-    out: list[DelayFit | None] = [None] * len(targets_hz)
+    out = [list(none) for _ in parts]
     if fitted.size:
-        fits = _fit_targets(ff, ph, n_bins[fitted], np.asarray(targets_hz, dtype=np.float64)[fitted], fhi[fitted],
-                            df=float(f[1] - f[0]), tau0=tau0, max_dispersion=max_dispersion, knots_hz=knots,
-                            count_lr=count_lr, line_rad=lines_rad[fitted])
-        for i, d in zip(fitted, fits, strict=True):
-            out[i] = d
+        knots = np.unique(np.asarray(targets if knots_hz is None else knots_hz, dtype=np.float64))
+        lines_rad = (np.full(targets.size, np.nan) if line_phase_rad is None
+                     else np.asarray(line_phase_rad, dtype=np.float64))
+        fits = _fit_targets(ff, ph, n_bins[fitted], targets[fitted], fhi[fitted], df=float(f[1] - f[0]),
+                            tau0=lag / fs_hz, max_dispersion=max_dispersion, knots_hz=knots, count_lr=count_lr,
+                            line_rad=lines_rad[fitted])
+        for p, part in enumerate(fits):
+            for i, d in zip(fitted, part, strict=True):
+                out[p][i] = d
     return out
 
 
@@ -239,24 +265,30 @@ def fit_bins(f: NDArray[np.float64], *, f0_hz: float, lines_hz: NDArray[np.float
 def _fit_targets(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray[np.intp],
                  targets_hz: NDArray[np.float64], f_hi: NDArray[np.float64], *, df: float, tau0: float,
                  max_dispersion: float, knots_hz: NDArray[np.float64], count_lr: bool,
-                 line_rad: NDArray[np.float64]) -> list[DelayFit]:
-    """:func:`fit_phase_delay` at each target, its band the first ``n_bins`` bins of ``ff`` (residual
-    phases ``ph``): grid search, Gauss–Newton (the straight and the curved delay of every target as
-    one problem each), the phase delay and its 1σ."""
-    grid = [_grid_start(ff[:n], ph[:n], df=df, f_hi=float(fh), tau0=tau0, max_dispersion=max_dispersion)
+                 line_rad: NDArray[np.float64]) -> list[list[DelayFit]]:
+    """:func:`fit_phase_delay` at each target of each part (residual phases ``ph``, a row per part), a
+    target's band the first ``n_bins`` bins of ``ff``: grid search, Gauss–Newton (the straight and the
+    curved delays of every target and part as one problem each), the phase delay and its 1σ."""
+    parts, T = ph.shape[0], n_bins.size
+    grid = [_grid_starts(ff[:n], ph[:, :n], df=df, f_hi=float(fh), tau0=tau0, max_dispersion=max_dispersion)
             for n, fh in zip(n_bins, f_hi, strict=True)]
-    fc = np.array([0.5 * float(ff[0] + ff[n - 1]) for n in n_bins])
-    x, xk = ff[None, :] - fc[:, None], targets_hz - fc  # f − f_c at the bins and at the targets
+    # the fits' rows: part p, target t at row p T + t
+    rows_n, rows_fk = np.tile(n_bins, parts), np.tile(targets_hz, parts)
+    rows_ph = np.repeat(ph, T, axis=0)
+    fc = np.array([0.5 * float(ff[0] + ff[n - 1]) for n in rows_n])
+    smax = np.tile([g[1] for g in grid], parts)
+    x, xk = ff[None, :] - fc[:, None], rows_fk - fc  # f − f_c at the bins and at the targets
     ones = np.ones_like(x)
-    lins = _gauss_newton(ff, ph, n_bins, np.stack([ones, x], axis=2), np.array([g[0] for g in grid]),
-                         fk=targets_hz, basis_at_target=np.column_stack([np.ones_like(xk), xk]))
-    quads = _gauss_newton(ff, ph, n_bins, np.stack([ones, x, x * x], axis=2),
-                          np.column_stack([np.array([m.params for m in lins]), np.zeros(n_bins.size)]),
-                          fk=targets_hz, basis_at_target=np.column_stack([np.ones_like(xk), xk, xk * xk]))
+    lins = _gauss_newton(ff, rows_ph, rows_n, np.stack([ones, x], axis=2),
+                         np.array([grid[t][0][p] for p in range(parts) for t in range(T)]),
+                         fk=rows_fk, basis_at_target=np.column_stack([np.ones_like(xk), xk]))
+    quads = _gauss_newton(ff, rows_ph, rows_n, np.stack([ones, x, x * x], axis=2),
+                          np.column_stack([np.array([m.params for m in lins]), np.zeros(rows_n.size)]),
+                          fk=rows_fk, basis_at_target=np.column_stack([np.ones_like(xk), xk, xk * xk]))
     models: list[_Model] = []
     errs: list[float] = []
-    for i, (n, lin, quad) in enumerate(zip(n_bins, lins, quads, strict=True)):
-        fk = float(targets_hz[i])
+    for i, (n, lin, quad) in enumerate(zip(rows_n, lins, quads, strict=True)):
+        fk = float(rows_fk[i])
         # the curvature term's change of the phase delay is the linear model's error (strong dispersion);
         # when the linear model's misfit is many σ and the quadratic's is not, the quadratic one is taken
         # (the same for the spline after it)
@@ -268,7 +300,7 @@ def _fit_targets(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArr
             # curvature term's did
             kn, B = _spline_basis(ff[:n], knots_hz, df)
             if kn.size > 3 and kn[0] < fk < kn[-1]:
-                (spline,) = _gauss_newton(ff[:n], ph[:n], np.array([n]), B[None],
+                (spline,) = _gauss_newton(ff[:n], rows_ph[i:i + 1, :n], np.array([n]), B[None],
                                           (lin.params[0] + lin.params[1] * (kn - fc[i]))[None], fk=np.array([fk]),
                                           basis_at_target=np.array([[np.interp(fk, kn, e) for e in np.eye(kn.size)]]))
                 if _better(spline, use):
@@ -276,22 +308,24 @@ def _fit_targets(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArr
                     use = spline
         models.append(use)
         errs.append(err)
-    phases = 2 * np.pi * targets_hz * tau0 + np.array([m.phase_rad for m in models])
-    lr = np.full(n_bins.size, math.inf)
+    phases = 2 * np.pi * rows_fk * tau0 + np.array([m.phase_rad for m in models])
+    lr = np.full(rows_n.size, math.inf)
     check = np.flatnonzero([count_lr and m.quality >= MIN_FIT_QUALITY for m in models])
     if check.size:
-        lr[check] = _count_lrs(ff, ph, n_bins[check], fc[check], [lins[i] for i in check], fk=targets_hz[check],
-                               tau0=tau0, phase_rad=phases[check], smax=np.array([grid[i][1] for i in check]),
-                               line_rad=line_rad[check], knots_hz=knots_hz, df=df)
-    return [DelayFit(float(fk), float(phase), err, m.quality, m.misfit_rad, m.misfit_sigma, float(c))
-            for fk, phase, err, m, c in zip(targets_hz, phases, errs, models, lr, strict=True)]
+        lr[check] = _count_lrs(ff, rows_ph[check], rows_n[check], fc[check], [lins[i] for i in check],
+                               fk=rows_fk[check], tau0=tau0, phase_rad=phases[check], smax=smax[check],
+                               line_rad=np.tile(line_rad, parts)[check], knots_hz=knots_hz, df=df)
+    fits = [DelayFit(float(fk), float(phase), err, m.quality, m.misfit_rad, m.misfit_sigma, float(c))
+            for fk, phase, err, m, c in zip(rows_fk, phases, errs, models, lr, strict=True)]
+    return [fits[p * T:(p + 1) * T] for p in range(parts)]
 
 
-def _grid_start(ff: NDArray[np.float64], ph: NDArray[np.float64], *, df: float, f_hi: float, tau0: float,
-                max_dispersion: float) -> tuple[NDArray[np.float64], float]:
-    """The straight delay's start (d, s) for one band, ph ≈ −2π f (d + s (f − f_c)) with d the residual
-    delay [s] and s its slope [s/Hz], and the largest slope searched: for each of 25 slopes the score
-    over a grid of d an eighth of a cycle apart at f_hi is one inverse FFT over the bins (f = m Δf)."""
+def _grid_starts(ff: NDArray[np.float64], ph: NDArray[np.float64], *, df: float, f_hi: float, tau0: float,
+                 max_dispersion: float) -> tuple[NDArray[np.float64], float]:
+    """The straight delay's start (d, s) for one band of each part (a row of ``ph`` each),
+    ph ≈ −2π f (d + s (f − f_c)) with d the residual delay [s] and s its slope [s/Hz], and the largest
+    slope searched: for each of 25 slopes the score over a grid of d an eighth of a cycle apart at
+    f_hi is one inverse FFT over the bins (f = m Δf). Returns the starts (parts, 2) and that slope."""
     fc = 0.5 * float(ff[0] + ff[-1])
     span = float(ff[-1] - ff[0])
     m = np.rint(ff / df).astype(np.int64)
@@ -300,11 +334,17 @@ def _grid_start(ff: NDArray[np.float64], ph: NDArray[np.float64], *, df: float, 
     inside = np.abs(d_grid) < 0.5
     smax = max_dispersion * max(tau0, 0.1 / f_hi) / max(span, 1e-9)
     slopes = np.linspace(-smax, smax, 25)
-    U = np.zeros((slopes.size, L), dtype=np.complex128)
-    U[:, m] = np.exp(1j * (ph[None, :] + 2 * np.pi * ff[None, :] * slopes[:, None] * (ff - fc)[None, :]))
+    parts = ph.shape[0]
+    U = np.zeros((parts * slopes.size, L), dtype=np.complex128)
+    turn = 2 * np.pi * ff[None, :] * slopes[:, None] * (ff - fc)[None, :]
+    U[:, m] = np.exp(1j * (ph[:, None, :] + turn[None, :, :])).reshape(parts * slopes.size, ff.size)
     score = np.where(inside[None, :], np.fft.ifft(U, axis=1).real * (L / ff.size), -2.0)
-    i_s, i_d = np.unravel_index(int(np.argmax(score)), score.shape)
-    return np.array([float(d_grid[i_d]), float(slopes[i_s])]), smax
+    score = score.reshape(parts, slopes.size * L)
+    starts = np.empty((parts, 2))
+    for p in range(parts):
+        i_s, i_d = np.unravel_index(int(np.argmax(score[p])), (slopes.size, L))
+        starts[p] = float(d_grid[i_d]), float(slopes[i_s])
+    return starts, smax
 
 
 def _count_lrs(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray[np.intp], fc: NDArray[np.float64],
@@ -312,7 +352,8 @@ def _count_lrs(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray
                smax: NDArray[np.float64], line_rad: NDArray[np.float64], knots_hz: NDArray[np.float64],
                df: float) -> NDArray[np.float64]:
     """:attr:`DelayFit.count_lr` of each target (its band the first ``n_bins`` bins of ``ff``, its
-    straight fit ``lins``, its phase delay ``phase_rad`` and forced line ``line_rad``): a linear spline
+    residual phases a row of ``ph``, its straight fit ``lins``, its phase delay ``phase_rad`` and forced
+    line ``line_rad``): a linear spline
     with knots at the band's ends, the harmonics inside it and the target, its value at the target
     held at each count the forced line allows (``line_rad`` plus whole cycles; about the reported
     ``phase_rad`` where the line is unknown): the one nearest ``phase_rad`` and one and two cycles
@@ -336,7 +377,7 @@ def _count_lrs(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray
     All targets' counts are refined as one problem, each padded to the widest band and the most knots
     with bins of no weight and knots that nothing moves (:func:`_fixed_weight_fits`)."""
     out = np.full(n_bins.size, -math.inf)
-    probs = [(i, _count_problem(ff[:n], ph[:n], float(fc[i]), lins[i], fk=float(fk[i]), tau0=tau0,
+    probs = [(i, _count_problem(ff[:n], ph[i, :n], float(fc[i]), lins[i], fk=float(fk[i]), tau0=tau0,
                                 phase_rad=float(phase_rad[i]), smax=float(smax[i]), line_rad=float(line_rad[i]),
                                 knots_hz=knots_hz, df=df))
              for i, n in enumerate(n_bins) if ff[0] < fk[i] < ff[n - 1]]
@@ -568,10 +609,10 @@ def _better(curved: _Model, straight: _Model) -> bool:
 def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray[np.intp],
                   basis: NDArray[np.float64], p0: NDArray[np.float64], *, fk: NDArray[np.float64],
                   basis_at_target: NDArray[np.float64]) -> list[_Model]:
-    """Fits i = 0 … K − 1 of the residual phase ph ≈ −2π f Σ_j p_j B_ij(f) on the first ``n_bins[i]``
-    bins (``basis`` B, shape (K, bins, params), and at the targets ``fk``), the bins weighted by the
-    inverse circular variance of their neighbours' residuals, the covariance scaled by the Birge
-    ratio when χ²/dof > 1; solved together, each fit stopping once converged."""
+    """Fits i = 0 … K − 1 of the residual phase ph_i ≈ −2π f Σ_j p_j B_ij(f) (a row of ``ph`` each) on the
+    first ``n_bins[i]`` bins (``basis`` B, shape (K, bins, params), and at the targets ``fk``), the
+    bins weighted by the inverse circular variance of their neighbours' residuals, the covariance
+    scaled by the Birge ratio when χ²/dof > 1; solved together, each fit stopping once converged."""
     K, nb, P = basis.shape
     inband = np.arange(nb)[None, :] < n_bins[:, None]
     J = (-2 * np.pi * ff)[None, :, None] * basis * inband[:, :, None]  # no rows beyond a fit's band
@@ -582,7 +623,7 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDAr
     act = np.arange(K)
     for _ in range(5):
         Ja = J[act]
-        e = np.exp(1j * (ph[None, :] - (Ja @ p[act][:, :, None])[:, :, 0]))
+        e = np.exp(1j * (ph[act] - (Ja @ p[act][:, :, None])[:, :, 0]))
         R = np.ones((act.size, nb))
         for r, fit in enumerate(act.tolist()):
             R[r, : n_bins[fit]] = np.abs(np.convolve(e[r, : n_bins[fit]], kerns[fit], mode="same"))
@@ -597,7 +638,7 @@ def _gauss_newton(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDAr
         act = act[np.abs(Ja @ step[:, :, None])[:, :, 0].max(axis=1) >= 1e-3]
         if not act.size:
             break
-    e = np.exp(1j * (ph[None, :] - (J @ p[:, :, None])[:, :, 0]))
+    e = np.exp(1j * (ph - (J @ p[:, :, None])[:, :, 0]))
     res = np.angle(e) * inband
     chi2 = np.sum(w * res**2, axis=1) / np.maximum(n_bins - P, 1)
     g = 2 * np.pi * fk[:, None] * basis_at_target
