@@ -324,27 +324,54 @@ def _grid_starts(ff: NDArray[np.float64], ph: NDArray[np.float64], *, df: float,
                  max_dispersion: float) -> tuple[NDArray[np.float64], float]:
     """The straight delay's start (d, s) for one band of each part (a row of ``ph`` each),
     ph ≈ −2π f (d + s (f − f_c)) with d the residual delay [s] and s its slope [s/Hz], and the largest
-    slope searched: for each of 25 slopes the score over a grid of d an eighth of a cycle apart at
-    f_hi is one inverse FFT over the bins (f = m Δf). Returns the starts (parts, 2) and that slope."""
+    slope searched: for each of 25 slopes the score over the delays |d| < 0.5 s of an L-point grid an
+    eighth of a cycle apart at f_hi (:func:`_grid_sums`, f = m Δf). Returns the starts (parts, 2) and
+    that slope."""
     fc = 0.5 * float(ff[0] + ff[-1])
     span = float(ff[-1] - ff[0])
     m = np.rint(ff / df).astype(np.int64)
     L = 1 << math.ceil(math.log2(max(8.0 * f_hi / df, float(m[-1] + 1), 16.0)))
-    d_grid = np.fft.fftfreq(L, df)
-    inside = np.abs(d_grid) < 0.5
+    ints = np.concatenate([np.arange(0, (L - 1) // 2 + 1), np.arange(-(L // 2), 0)])  # numpy.fft.fftfreq's order
+    n_d = ints[np.abs(ints * (1.0 / (L * df))) < 0.5]
     smax = max_dispersion * max(tau0, 0.1 / f_hi) / max(span, 1e-9)
     slopes = np.linspace(-smax, smax, 25)
     parts = ph.shape[0]
-    U = np.zeros((parts * slopes.size, L), dtype=np.complex128)
     turn = 2 * np.pi * ff[None, :] * slopes[:, None] * (ff - fc)[None, :]
-    U[:, m] = np.exp(1j * (ph[:, None, :] + turn[None, :, :])).reshape(parts * slopes.size, ff.size)
-    score = np.where(inside[None, :], np.fft.ifft(U, axis=1).real * (L / ff.size), -2.0)
-    score = score.reshape(parts, slopes.size * L)
+    U = np.exp(1j * (ph[:, None, :] + turn[None, :, :])).reshape(parts * slopes.size, ff.size)
+    score = _grid_sums(U, m, L, n_d).real.reshape(parts, slopes.size * n_d.size)
     starts = np.empty((parts, 2))
     for p in range(parts):
-        i_s, i_d = np.unravel_index(int(np.argmax(score[p])), (slopes.size, L))
-        starts[p] = float(d_grid[i_d]), float(slopes[i_s])
+        i_s, i_d = np.unravel_index(int(np.argmax(score[p])), (slopes.size, n_d.size))
+        starts[p] = float(n_d[i_d] * (1.0 / (L * df))), float(slopes[i_s])
     return starts, smax
+
+
+def _grid_sums(U: NDArray[np.complex128], m: NDArray[np.int64], L: int,
+               n: NDArray[np.int64]) -> NDArray[np.complex128]:
+    """Σ_b U_b e^{2πi m_b n / L} of each row of ``U`` at the grid points ``n`` (shape (rows, n.size)):
+    the inverse L-point FFT where the points span most of the grid, else Bluestein's chirp z-transform
+    over them alone, an FFT of the bins' and the points' span (a 60 s record's band: 1024 points for
+    16384). The two agree to 1e-12 of the sum's scale."""
+    lo, hi, M = int(n.min()), int(n.max()), int(m.max()) + 1
+    K = hi - lo + 1
+    Lc = 1 << math.ceil(math.log2(M + K - 1))
+    if 4 * Lc >= L:
+        full = np.zeros((U.shape[0], L), dtype=np.complex128)
+        full[:, m] = U
+        return np.asarray(np.fft.ifft(full, axis=1)[:, n % L] * L, dtype=np.complex128)
+
+    def chirp(j: NDArray[np.int64]) -> NDArray[np.complex128]:  # e^{iπ j² / L}, the exponent reduced exactly
+        return np.exp((1j * np.pi / L) * ((j * j) % (2 * L)))
+
+    # m n = (m² + n² − (n − m)²) / 2: a convolution of U e^{iπ m²/L} with e^{−iπ j²/L}, j = n − m
+    a = np.zeros((U.shape[0], Lc), dtype=np.complex128)
+    a[:, m] = U * chirp(m)
+    b = np.zeros(Lc, dtype=np.complex128)
+    j = np.arange(lo - M + 1, hi + 1)
+    b[: j.size] = np.conj(chirp(j))
+    conv = np.fft.ifft(np.fft.fft(a, axis=1) * np.fft.fft(b), axis=1)
+    k = n - lo + M - 1  # where each point's sum lies in the convolution
+    return np.asarray(conv[:, k] * chirp(n), dtype=np.complex128)
 
 
 def _count_lrs(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray[np.intp], fc: NDArray[np.float64],
@@ -500,7 +527,8 @@ def _fixed_weight_fits(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDAr
     or one per fit (a leading axis of fits; a parameter that neither moves, padding, stays put).
     Returns the maximising q and the maxima (shapes (fits, params), (fits,))."""
     q = q0.astype(np.float64).copy()
-    best = _objective(ph, J, q, w, A=A, a=a)
+    # the residuals, their cos and the penalties of each fit's current q, carried from its accepted trial
+    best, res, cos, c = _evaluate(ph, J, q, w, A=A, a=a)
     moving = np.ones(q.shape[0], dtype=bool)
     m = q.shape[1]
     # N = Jᵀ diag(curv) J + Aᵀ diag(active) A as products with the rows' outer products J_b J_bᵀ
@@ -509,25 +537,25 @@ def _fixed_weight_fits(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDAr
     idle = (~(np.any(J != 0, axis=1) | np.any(A != 0, axis=1)))[:, :, None] * np.eye(m) if J.ndim == 3 else None
     for _ in range(12):
         i = np.flatnonzero(moving)
-        wi, phi, ai, qi = (w if w.ndim == 1 else w[i]), ph[i], a[i], q[i]
+        wi, phi, ai, qi, ri, ci = (w if w.ndim == 1 else w[i]), ph[i], a[i], q[i], res[i], c[i]
         Ji, Ai, JJi, AAi = (J, A, JJ, AA) if J.ndim == 2 else (J[i], A[i], JJ[i], AA[i])
-        res = phi - _times(Ji, qi)
-        c = np.maximum(_times(Ai, qi) + ai, 0.0)  # the penalties beyond their bound
-        curv = wi * np.maximum(np.cos(res), 0.05)  # a floor keeps N positive definite
-        N = (_t_times(JJi, curv) + _t_times(AAi, (c > 0).astype(np.float64))).reshape(i.size, m, m)
+        curv = wi * np.maximum(cos[i], 0.05)  # a floor keeps N positive definite
+        N = (_t_times(JJi, curv) + _t_times(AAi, (ci > 0).astype(np.float64))).reshape(i.size, m, m)
         if idle is not None:
             N += idle[i]
-        step = _solve_each(N, _t_times(Ji, wi * np.sin(res)) - _t_times(Ai, c))
+        step = _solve_each(N, _t_times(Ji, wi * np.sin(ri)) - _t_times(Ai, ci))
         for _halving in range(4):
             trial = qi + step
-            value = _objective(phi, Ji, trial, wi, A=Ai, a=ai)
+            value, r_t, cos_t, c_t = _evaluate(phi, Ji, trial, wi, A=Ai, a=ai)
             up = value >= best[i]
             if up.all():
                 break
             step[~up] *= 0.5
-        q[i[up]], best[i[up]] = trial[up], value[up]
-        # converged when no bin moves by 0.01 rad: ln P is then within about 1e-4 w per bin of its maximum
-        moving[i[~up | (np.max(np.abs(_times(Ji, step)), axis=1) < 1e-2)]] = False
+        acc = i[up]
+        q[acc], best[acc], res[acc], cos[acc], c[acc] = trial[up], value[up], r_t[up], cos_t[up], c_t[up]
+        # converged when no bin moves by 0.01 rad (|J step|): ln P is then within about 1e-4 w per bin of
+        # its maximum
+        moving[i[~up | (np.max(np.abs(ri - r_t), axis=1) < 1e-2)]] = False
         if not moving.any():
             break
     return q, best
@@ -586,10 +614,18 @@ def _scan_knots(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.
 def _objective(ph: NDArray[np.float64], J: NDArray[np.float64], q: NDArray[np.float64], w: NDArray[np.float64], *,
                A: NDArray[np.float64], a: NDArray[np.float64]) -> NDArray[np.float64]:
     """Σ w cos(ph_i − J q_i) − ½ Σ max(A q_i + a_i, 0)² of each row i (the objective of :func:`_fixed_weight_fits`)."""
+    return _evaluate(ph, J, q, w, A=A, a=a)[0]
+
+
+def _evaluate(ph: NDArray[np.float64], J: NDArray[np.float64], q: NDArray[np.float64], w: NDArray[np.float64], *,
+              A: NDArray[np.float64], a: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+    """:func:`_objective` of each row, with the residuals ph_i − J q_i, their cos and the penalties
+    max(A q_i + a_i, 0)."""
     c = np.maximum(_times(A, q) + a, 0.0)
-    cos = np.cos(ph - _times(J, q))
+    res = ph - _times(J, q)
+    cos = np.cos(res)
     fit = cos @ w if w.ndim == 1 else np.einsum("fb,fb->f", cos, w)
-    return np.asarray(fit - 0.5 * np.einsum("fs,fs->f", c, c), dtype=np.float64)
+    return np.asarray(fit - 0.5 * np.einsum("fs,fs->f", c, c), dtype=np.float64), res, cos, c
 
 
 def _solve_each(N: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -3,6 +3,7 @@ Legendre detrend."""
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -118,6 +119,15 @@ def fast_len(n: int) -> int:
     from granchute.fft import fast_length_below
 
     return fast_length_below(n)
+
+
+@functools.lru_cache(maxsize=8)
+def legendre_design(n: int, degree: int = 3) -> NDArray[np.float64]:
+    """The Legendre–Vandermonde matrix of ``degree`` on [−1, 1] over ``n`` samples, shape (n, degree + 1),
+    read-only: the records of one length share it (the noise spectra, the cross-spectra)."""
+    V = np.asarray(np.polynomial.legendre.legvander(np.linspace(-1.0, 1.0, n), degree), dtype=np.float64)
+    V.flags.writeable = False
+    return V
 
 
 def legendre_fit(V: NDArray[Any], Y: NDArray[Any]) -> NDArray[np.float64]:

@@ -17,7 +17,7 @@ from granchute import fft as _fft
 from granchute._numerics import weighted_least_squares
 from granchute._runtime import single_thread_blas
 from granchute.errors import OptionError, RecordingError
-from granchute.signal._common import as_input, fast_len, legendre_fit
+from granchute.signal._common import as_input, fast_len, legendre_design, legendre_fit
 from granchute.signal._counts import DeltaH, block_response
 from granchute.signal._harmonics import Harmonics
 
@@ -202,8 +202,7 @@ def noise_spectra(
     nf = fast_len(n)
     res = y[:, :nf].astype(np.float64)
     res -= _harmonic_model(cc, 2 * np.pi * freqs / fs, nf)
-    u = np.linspace(-1.0, 1.0, nf)
-    V = np.polynomial.legendre.legvander(u, 3)
+    V = legendre_design(nf)
     good = None if m is None else ~m[:, :nf]
     whole = [p for p in range(P) if good is None or good[p].all()]
     if whole:  # every unmasked probe at once

@@ -6,6 +6,7 @@ differences (docs/signal.md, "Cross-spectral phase"; docs/cycles.md).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
@@ -14,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from granchute.errors import RecordingError
-from granchute.signal._common import fast_len, legendre_fit
+from granchute.signal._common import fast_len, legendre_design, legendre_fit
 
 __all__ = ["CrossPhase", "cross_spectral_phase"]
 
@@ -188,12 +189,9 @@ def _cross_spectrum(xa: NDArray[np.float64], xb: NDArray[np.float64], band: _Ban
     from granchute import fft as _fft
 
     n = fast_len(xa.size)
-    u = np.linspace(-1, 1, n)
-    V = np.polynomial.legendre.legvander(u, 3)
+    V = legendre_design(n)
     ab = np.stack([xa[:n], xb[:n]], axis=1)
-    coef = legendre_fit(V, ab)
-    w = np.hanning(n) if window == "hann" else _tukey(n, 0.1)
-    X = _fft.rfft((ab - V @ coef).T * w, recurring=recurring)
+    X = _fft.rfft((ab - V @ legendre_fit(V, ab)).T * _window(n, window), recurring=recurring)
     S = X[0] * np.conj(X[1])
     f = np.arange(S.size) * (band.fs_hz / n)
     if band.top_hz is not None:
@@ -255,6 +253,15 @@ def _integrate_phase(S: NDArray[np.complex128], f: NDArray[np.float64], good: ND
     theta = np.concatenate([[0.0], np.cumsum(inc_f)]) + bulk
     return CrossPhase(frequency_hz=f, phase_rad=theta, reliable=np.concatenate([[False], rel]),
                       consistency=consistency, delay_s=delay_s, significance=significance)
+
+
+@functools.lru_cache(maxsize=8)
+def _window(n: int, window: Literal["hann", "tukey"]) -> NDArray[np.float64]:
+    """The window over ``n`` samples, read-only (the pairs of one recording, and the records of one
+    length, share it)."""
+    w = np.hanning(n) if window == "hann" else _tukey(n, 0.1)
+    w.flags.writeable = False
+    return w
 
 
 def _tukey(n: int, alpha: float) -> NDArray[np.float64]:
