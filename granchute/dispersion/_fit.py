@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from granchute._numerics import weighted_least_squares
+from granchute._runtime import single_thread_blas
 from granchute.dispersion._cycles import CycleResolution, resolve_cycles
 from granchute.dispersion._noise import pair_error_factors
 from granchute.dispersion._table import DispersionEntry, DispersionTable
@@ -251,14 +252,16 @@ def dispersion_from_probes(
         raise RecordingError(f"{P} probe: the dispersion relation needs at least two probes")
     if np.unique(x).size != x.size:
         raise RecordingError(f"probe_x_m={x.tolist()} holds equal positions; give distinct probe positions")
-    cyc = resolve_cycles(harmonics, x, dh=dh if broadband else None, fs_hz=fs_hz, speed_guess_m_s=speed_guess_m_s,
-                         speed_guess_rel_err=speed_guess_rel_err, margin_min=margin_min,
-                         close_pair_premise=close_pair_premise)
+    # products of at most a few columns over one record: BLAS threads cost more than they save
+    with single_thread_blas():
+        cyc = resolve_cycles(harmonics, x, dh=dh if broadband else None, fs_hz=fs_hz,
+                             speed_guess_m_s=speed_guess_m_s, speed_guess_rel_err=speed_guess_rel_err,
+                             margin_min=margin_min, close_pair_premise=close_pair_premise)
+        if dh is not None and correlated_errors:
+            factor = pair_error_factors(dh, harmonics, x, fs_hz)
+        else:
+            factor = np.ones((K, P, P))
     warns = list(cyc.warnings)
-    if dh is not None and correlated_errors:
-        factor = pair_error_factors(dh, harmonics, x, fs_hz)
-    else:
-        factor = np.ones((K, P, P))
     entries, entry_warns = _entries(harmonics, x, cyc, factor)
     return DispersionTable(entries=entries, x_m=x, harmonics=harmonics, cycles=cyc,
                            warnings=tuple(group_warnings(_weak_harmonic_warnings(harmonics) + warns + entry_warns)),
