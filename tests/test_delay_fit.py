@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from granchute.dispersion._delay_fit import fit_phase_delay
@@ -56,3 +58,53 @@ def test_line_rows_by_recurrence_are_the_lines_own_cos_and_sin():
         _fill_line_rows(rows, w, L)
         own = np.concatenate([[np.cos(f * w), np.sin(f * w)] for f in L])
         assert np.max(np.abs(rows - own)) < 1e-12, lines
+
+
+def test_grid_sums_equal_the_inverse_fft_of_the_whole_grid():
+    """Bluestein's transform over the delays inside ±0.5 s (a long record's grid) and the plain
+    inverse FFT (a short one's) give the grid's own sums."""
+    from granchute.dispersion._delay_fit import _grid_sums
+
+    rng = np.random.default_rng(5)
+    for L, top, half in ((16384, 700, 136), (8192, 600, 68), (4096, 300, 40), (256, 30, 6)):
+        m = np.sort(rng.choice(np.arange(3, top), size=top // 2, replace=False))
+        U = np.exp(1j * rng.uniform(0.0, 2 * np.pi, size=(7, m.size))) * rng.uniform(0.1, 1.0, size=(7, m.size))
+        n = np.concatenate([np.arange(0, half + 1), np.arange(-half, 0)])
+        full = np.zeros((7, L), dtype=complex)
+        full[:, m] = U
+        want = np.fft.ifft(full, axis=1)[:, n % L] * L
+        assert np.max(np.abs(_grid_sums(U, m, L, n) - want)) < 1e-12 * m.size, L
+
+
+def test_batched_fits_equal_the_fits_one_at_a_time():
+    """The two halves fitted as one problem, and the harmonics' fits and count checks as one padded
+    problem, give what each alone gives from the same spectrum."""
+    from granchute.dispersion import _delay_fit as D
+
+    a, b, fs, tau = _pair(11, delay_s=1.33, T=12.0)
+    harmonics = np.array([3.0, 6.0, 9.0])
+    kw = {"delay_s": tau + 0.04, "f0_hz": 3.0, "lines_hz": harmonics, "knots_hz": harmonics}
+    n = a.size // 2
+    parts = [(a[:n], b[:n]), (a[n:], b[n:])]
+    halves = D.fit_phase_delay_parts(parts, fs, targets_hz=harmonics, count_lr=False, **kw)
+    halves_alone = [D.fit_phase_delay(x, y, fs, targets_hz=harmonics, count_lr=False, **kw) for x, y in parts]
+    pairs = [(d, e) for h, g in zip(halves, halves_alone, strict=True) for d, e in zip(h, g, strict=True)]
+    # the whole record's harmonics together and one at a time, on the same bins
+    lag = round(kw["delay_s"] * fs)
+    m = D.fast_length_below(a.size - lag)
+    f = np.fft.rfftfreq(m, 1.0 / fs)
+    fhi = harmonics + 0.75 * 3.0
+    S = D._residual_spectrum(a, b, fs, lag, m, lines_hz=harmonics, f_hi=float(fhi[-1]))
+    idx = np.flatnonzero(D.fit_bins(f, f0_hz=3.0, lines_hz=harmonics) & (f <= fhi[-1]))
+    ff, ph = f[idx], np.angle(S[idx])[None, :]
+    n_bins = np.searchsorted(ff, fhi, side="right")
+    opts = {"df": float(f[1] - f[0]), "tau0": lag / fs, "max_dispersion": 0.3, "knots_hz": harmonics, "count_lr": True}
+    together = D._fit_targets(ff, ph, n_bins, harmonics, fhi, line_rad=np.full(3, np.nan), **opts)[0]
+    alone = [D._fit_targets(ff, ph, n_bins[k:k + 1], harmonics[k:k + 1], fhi[k:k + 1], line_rad=np.full(1, np.nan),
+                            **opts)[0][0] for k in range(3)]
+    pairs += list(zip(together, alone, strict=True))
+    assert sum(math.isfinite(d.count_lr) for d, _ in pairs if d is not None) == 3  # the checks ran
+    for d, e in pairs:
+        assert d is not None and e is not None
+        for x, y in zip(d, e, strict=True):
+            assert x == y or abs(x - y) <= 1e-9 * max(abs(x), 1.0), (d, e)
