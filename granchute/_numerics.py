@@ -1,4 +1,5 @@
-"""Small numerical helpers shared by every stage: weighted least squares and the phase wrap.
+"""Small numerical helpers shared by every stage: weighted least squares, the phase wrap, and a
+cache for the designs a record's length fixes.
 
 One implementation each, so that a fix reaches every fit (threshold, dispersion, calibration,
 signal) at once. Private: the public faces are the stages that use them.
@@ -6,15 +7,17 @@ signal) at once. Private: the public faces are the stages that use them.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, TypeVar, overload
+from typing import Any, Literal, TypeVar, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from granchute.errors import OptionError
 
-__all__ = ["LinearFit", "weighted_least_squares", "wrap_phase"]
+__all__ = ["LinearFit", "cached_while_small", "weighted_least_squares", "wrap_phase"]
 
 FloatArray = NDArray[np.float64]
 Scale = Literal["absolute", "residual", "birge-if-improbable"]
@@ -123,3 +126,29 @@ def wrap_phase(phi: float | FloatArray) -> float | FloatArray:
     """Wrap a phase [rad] to (−π, π]; a float stays a float, an array stays an array."""
     out = np.pi - np.mod(np.pi - np.asarray(phi, dtype=np.float64), 2 * np.pi)
     return float(out) if np.ndim(out) == 0 else np.asarray(out, dtype=np.float64)
+
+
+_R = TypeVar("_R")
+
+DESIGN_CACHE_ELEMENTS = 1 << 21
+"""Largest result [float64 elements, 16 MB] :func:`cached_while_small` keeps."""
+
+
+def cached_while_small(elements: Callable[..., int], *, maxsize: int = 4) -> Callable[[Callable[..., _R]],
+                                                                                      Callable[..., _R]]:
+    """Keep the last ``maxsize`` results of a function of hashable arguments (``functools.lru_cache``)
+    whose size, ``elements(*args)`` float64 values, is at most :data:`DESIGN_CACHE_ELEMENTS`; larger
+    ones are computed each time, so that the cache never holds more than about 16 MB × ``maxsize``.
+    For the designs and windows a record's length fixes, shared by the pairs and halves of one
+    recording and by the records of one length; the function returns read-only arrays."""
+
+    def decorate(fn: Callable[..., _R]) -> Callable[..., _R]:
+        cached = functools.lru_cache(maxsize=maxsize)(fn)
+
+        @functools.wraps(fn)
+        def call(*args: Any) -> _R:
+            return cached(*args) if elements(*args) <= DESIGN_CACHE_ELEMENTS else fn(*args)
+
+        return call
+
+    return decorate

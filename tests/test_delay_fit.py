@@ -108,3 +108,21 @@ def test_batched_fits_equal_the_fits_one_at_a_time():
         assert d is not None and e is not None
         for x, y in zip(d, e, strict=True):
             assert x == y or abs(x - y) <= 1e-9 * max(abs(x), 1.0), (d, e)
+
+
+def test_design_caches_keep_small_designs_only_and_read_only():
+    """A record's designs are shared while small (the same read-only arrays), and a long record's are
+    made afresh each time: the caches stay within about 16 MB an entry."""
+    from granchute._numerics import DESIGN_CACHE_ELEMENTS
+    from granchute.dispersion._delay_fit import _design
+    from granchute.signal._common import legendre_design
+
+    lines = (3.0, 6.0, 9.0)
+    small = _design(6000, 500.0, lines)
+    assert all(x is y for x, y in zip(small, _design(6000, 500.0, lines), strict=True))
+    assert not any(x.flags.writeable for x in small)
+    n_big = DESIGN_CACHE_ELEMENTS // 10 + 1  # (4 + 2 × 3) rows: just over the bound
+    big = _design(n_big, 500.0, lines)
+    assert big[0] is not _design(n_big, 500.0, lines)[0]
+    assert legendre_design(5000) is legendre_design(5000)
+    assert legendre_design(DESIGN_CACHE_ELEMENTS) is not legendre_design(DESIGN_CACHE_ELEMENTS)

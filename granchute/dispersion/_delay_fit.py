@@ -14,7 +14,6 @@ coherent); the phase delay at f is 2π f τ(f) and its error comes from the fit'
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -23,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from granchute import fft as _fft
+from granchute._numerics import cached_while_small
 from granchute.fft import fast_length_below
 from granchute.signal import _tukey
 
@@ -113,7 +113,7 @@ def residual_transforms(a: NDArray[np.float64], b: NDArray[np.float64], fs_hz: f
     return np.asarray(_fft.rfft(r * taper, recurring=False), dtype=np.complex128)
 
 
-@functools.lru_cache(maxsize=8)
+@cached_while_small(lambda n, fs_hz, lines_hz: (4 + 2 * len(lines_hz)) * n)
 def _design(n: int, fs_hz: float, lines_hz: tuple[float, ...]) -> tuple[NDArray[np.float64], ...]:
     """The design of :func:`residual_transforms` over ``n`` samples (its columns as rows: a quadratic
     trend on [-1, 1] and each line's cos and sin), its Gram matrix, and the taper; read-only (the two

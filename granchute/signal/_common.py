@@ -3,12 +3,12 @@ Legendre detrend."""
 
 from __future__ import annotations
 
-import functools
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from granchute._numerics import cached_while_small
 from granchute._runtime import single_thread_blas
 from granchute.errors import RecordingError
 from granchute.signal._counts import DeltaH
@@ -121,7 +121,7 @@ def fast_len(n: int) -> int:
     return fast_length_below(n)
 
 
-@functools.lru_cache(maxsize=8)
+@cached_while_small(lambda n, degree=3: (degree + 1) * n)
 def legendre_design(n: int, degree: int = 3) -> NDArray[np.float64]:
     """The Legendre–Vandermonde matrix of ``degree`` on [−1, 1] over ``n`` samples, shape (n, degree + 1),
     read-only: the records of one length share it (the noise spectra, the cross-spectra)."""

@@ -6,7 +6,6 @@ differences (docs/signal.md, "Cross-spectral phase"; docs/cycles.md).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
@@ -14,6 +13,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from granchute._numerics import cached_while_small
 from granchute.errors import RecordingError
 from granchute.signal._common import fast_len, legendre_design, legendre_fit
 
@@ -255,7 +255,7 @@ def _integrate_phase(S: NDArray[np.complex128], f: NDArray[np.float64], good: ND
                       consistency=consistency, delay_s=delay_s, significance=significance)
 
 
-@functools.lru_cache(maxsize=8)
+@cached_while_small(lambda n, window: n)
 def _window(n: int, window: Literal["hann", "tukey"]) -> NDArray[np.float64]:
     """The window over ``n`` samples, read-only (the pairs of one recording, and the records of one
     length, share it)."""
