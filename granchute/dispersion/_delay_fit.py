@@ -422,7 +422,8 @@ def _count_lrs(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray
         ph_h[rows, :n], w[rows, :n], J[rows, :n, :m], A[rows, :pn, :m] = pr.ph_held, pr.w, pr.J, pr.A
         a[rows, :pn], starts[:, rows, :m], half_range[rows, :m] = pr.a_held, pr.starts, pr.half_range_s
     take = _objective(ph_h, J, starts[1], w, A=A, a=a) > _objective(ph_h, J, starts[0], w, A=A, a=a)
-    q0 = _scan_knots(ph_h, J, np.where(take[:, None], starts[1], starts[0]), w, A=A, a=a, half_range_s=half_range)
+    q0 = _scan_knots(ph_h, J, np.where(take[:, None], starts[1], starts[0]), w, A=A, a=a, half_range_s=half_range,
+                     group=c)
     _, lnp = _fixed_weight_fits(ph_h, J, q0, w, A=A, a=a)
     lnp = lnp.reshape(len(probs), c)
     out[[i for i, _ in probs]] = np.min(2.0 * (lnp[:, :1] - lnp[:, 1:]), axis=1)
@@ -578,28 +579,35 @@ def _t_times(M: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float
 
 def _scan_knots(ph: NDArray[np.float64], J: NDArray[np.float64], q0: NDArray[np.float64], w: NDArray[np.float64], *,
                 A: NDArray[np.float64], a: NDArray[np.float64], half_range_s: NDArray[np.float64],
-                points: int = 13, sweeps: int = 2) -> NDArray[np.float64]:
+                points: int = 13, sweeps: int = 2, group: int = 1) -> NDArray[np.float64]:
     """Starts for :func:`_fixed_weight_fits`: each knot of each fit in turn moved to the best of
     ``points`` values within ±``half_range_s`` [s] of its own (one per knot, or a row per fit; 0: not
     scanned), ``sweeps`` times over the knots. A knot at f_i scanned over ±1/f_i reaches the maxima of
     the objective at its neighbouring counts, which Newton steps from one start do not: on synthetic
     bands with 0.3–0.9 rad of phase noise per bin, the refined result matched a derivative-free
-    optimum in 72 of 72 cases with the scan, in 40 without it."""
+    optimum in 72 of 72 cases with the scan, in 40 without it. With one J per fit, consecutive
+    blocks of ``group`` fits share J, A and the ranges (the held counts of one harmonic)."""
     q = q0.astype(np.float64).copy()
     fits, m = q.shape
     grid = np.linspace(-1.0, 1.0, points)
     half = np.broadcast_to(half_range_s, (fits, m))
     if J.ndim == 3:  # one J per fit: all points of all fits as one problem, on the bins knot k moves in any
-        moved = np.any(J != 0, axis=0)
+        G = fits // group
+        Jg, hg = J[::group], half[::group]
+        moved = np.any(Jg != 0, axis=0)
         for k in np.tile(np.flatnonzero(np.any(half > 0, axis=0)), sweeps):
             nz = np.flatnonzero(moved[:, k])
             band = slice(int(nz[0]), int(nz[-1]) + 1) if nz.size else slice(0, 0)
+            # Σ w cos(r − δ_p), r the residual at q and δ_p knot k's move times its column:
+            # Σ (w cos r) cos δ_p + (w sin r) sin δ_p, the moves' cos and sin shared by a block
+            r = ph[:, band] - _times(J[:, band], q)
+            delta = grid[None, :, None] * hg[:, k, None, None] * Jg[:, None, band, k]  # (blocks, points, bins)
+            wc, ws = (w[:, band] * np.cos(r)).reshape(G, group, -1), (w[:, band] * np.sin(r)).reshape(G, group, -1)
+            fit = (wc @ np.swapaxes(np.cos(delta), 1, 2) + ws @ np.swapaxes(np.sin(delta), 1, 2)).reshape(fits, points)
             Q = np.repeat(q[:, None, :], points, axis=1)
             Q[:, :, k] += grid[None, :] * half[:, k, None]
-            res = ph[:, None, band] - Q @ np.swapaxes(J[:, band], 1, 2)
             c = np.maximum(Q @ np.swapaxes(A, 1, 2) + a[:, None, :], 0.0)
-            value = (np.cos(res) @ w[:, band, None])[:, :, 0] - 0.5 * np.sum(c * c, axis=2)
-            q[:, k] = Q[np.arange(fits), np.argmax(value, axis=1), k]
+            q[:, k] = Q[np.arange(fits), np.argmax(fit - 0.5 * np.sum(c * c, axis=2), axis=1), k]
         return q
     rows = np.repeat(np.arange(fits), points)
     for k in np.tile(np.flatnonzero(np.any(half > 0, axis=0)), sweeps):
