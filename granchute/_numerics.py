@@ -146,8 +146,9 @@ def cached_while_small(elements: Callable[..., int], *, maxsize: int = 4) -> Cal
         cached = functools.lru_cache(maxsize=maxsize)(fn)
 
         @functools.wraps(fn)
-        def call(*args: Any) -> _R:
-            return cached(*args) if elements(*args) <= DESIGN_CACHE_ELEMENTS else fn(*args)
+        def call(*args: Any, **kwargs: Any) -> _R:
+            small = elements(*args, **kwargs) <= DESIGN_CACHE_ELEMENTS
+            return cached(*args, **kwargs) if small else fn(*args, **kwargs)
 
         return call
 

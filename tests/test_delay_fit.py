@@ -126,3 +126,20 @@ def test_design_caches_keep_small_designs_only_and_read_only():
     assert big[0] is not _design(n_big, 500.0, lines)[0]
     assert legendre_design(5000) is legendre_design(5000)
     assert legendre_design(DESIGN_CACHE_ELEMENTS) is not legendre_design(DESIGN_CACHE_ELEMENTS)
+
+
+def test_noise_window_spectra_kept_within_their_bound(monkeypatch):
+    """The delayed windows' spectra of the noise error factors stay within the design caches' bound:
+    the oldest are dropped, and a dropped one is computed again the same."""
+    import granchute.signal._noise as N
+
+    monkeypatch.setattr(N, "DESIGN_CACHE_ELEMENTS", 3000)
+    rng = np.random.default_rng(2)
+    ns = N.NoiseSpectra(offset_hz=np.zeros(1), ratio=np.zeros((2, 1), complex), usable=np.ones((2, 1), bool),
+                        bin_hz=0.1, residual=rng.standard_normal((2, 4000)))
+    first = ns._spectrum(1, 10, 2000).copy()
+    for lag in range(20, 200, 10):
+        ns._spectrum(1, lag, 2000)
+    delayed = [k for k in ns._spectra if k[1] > 0]
+    assert sum(ns._spectra[k].size for k in delayed) <= 3000 and (1, 10, 2000) not in ns._spectra
+    assert np.array_equal(ns._spectrum(1, 10, 2000), first)

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from granchute import fft as _fft
-from granchute._numerics import weighted_least_squares
+from granchute._numerics import DESIGN_CACHE_ELEMENTS, weighted_least_squares
 from granchute._runtime import single_thread_blas
 from granchute.errors import OptionError, RecordingError
 from granchute.signal._common import as_input, fast_len, legendre_design, legendre_fit
@@ -87,13 +87,19 @@ class NoiseSpectra:
         return q[0, 0], q[1, 0], off[0], nf / n
 
     def _spectrum(self, p: int, start: int, nf: int) -> NDArray[np.complex128]:
-        """rfft of probe p's residual over samples [start, start + nf), computed once."""
+        """rfft of probe p's residual over samples [start, start + nf), computed once. The windows
+        from sample 0 are all kept (one per probe and length); the delayed ones while their bins
+        total at most :data:`granchute._numerics.DESIGN_CACHE_ELEMENTS`, the oldest dropped first."""
         assert self.residual is not None
         key = (p, start, nf)
-        if key not in self._spectra:
-            self._spectra[key] = np.asarray(_fft.rfft(self.residual[p, start:start + nf], recurring=False),
-                                            dtype=np.complex128)
-        return self._spectra[key]
+        X = self._spectra.get(key)
+        if X is None:
+            X = np.asarray(_fft.rfft(self.residual[p, start:start + nf], recurring=False), dtype=np.complex128)
+            self._spectra[key] = X
+            delayed = [k for k in self._spectra if k[1] > 0]
+            while delayed and sum(self._spectra[k].size for k in delayed) > DESIGN_CACHE_ELEMENTS:
+                del self._spectra[delayed.pop(0)]  # dicts keep insertion order: the oldest first
+        return X
 
 
 def _bins_near(X: NDArray[np.complex128], freqs: NDArray[np.float64], cc: NDArray[np.complex128], fs: float,
