@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from granchute.dispersion._delay_fit import (
+    HELD_COUNTS,
     MAX_DELAY_BEND,
     MAX_DELAY_BEND_SOFTNESS,
     MIN_FIT_BINS,
@@ -289,7 +290,7 @@ def _profile_lr(fitter: _Fitter, sol: _Solution, *, j: int, phase_rad: float, li
     fk = float(kn[j])
     if math.isfinite(line_rad):
         phase_rad = line_rad + 2 * np.pi * round((phase_rad - line_rad) / (2 * np.pi))
-    held = phase_rad / (2 * np.pi * fk) - tau0 + np.array([0.0, 1.0, -1.0, 2.0, -2.0]) / fk
+    held = phase_rad / (2 * np.pi * fk) - tau0 + HELD_COUNTS / fk
     others = np.arange(kn.size) != j
     ph_held = fitter.band.ph[None, :] - held[:, None] * J[None, :, j]
     a_held = fitter.a[None, :] + held[:, None] * A[None, :, j]

@@ -210,10 +210,13 @@ def fit_phase_delay_parts(parts: Sequence[tuple[NDArray[np.float64], NDArray[np.
                           line_phase_rad: NDArray[np.float64] | None = None) -> list[list[DelayFit | None]]:
     """:func:`fit_phase_delay` of each record pair (a, b) of ``parts`` (the halves of a record), the
     pairs of one length and bins fitted as one problem; one list per part."""
-    if len({a.size for a, _ in parts}) > 1:
+    def one_by_one() -> list[list[DelayFit | None]]:
         return [fit_phase_delay_parts([p], fs_hz, delay_s=delay_s, f0_hz=f0_hz, targets_hz=targets_hz,
                                       lines_hz=lines_hz, max_dispersion=max_dispersion, knots_hz=knots_hz,
                                       count_lr=count_lr, line_phase_rad=line_phase_rad)[0] for p in parts]
+
+    if len({a.size for a, _ in parts}) > 1:
+        return one_by_one()
     none: list[DelayFit | None] = [None] * len(targets_hz)
     size = parts[0][0].size
     lag = max(0, round(delay_s * fs_hz))
@@ -231,9 +234,7 @@ def fit_phase_delay_parts(parts: Sequence[tuple[NDArray[np.float64], NDArray[np.
     # every target's bins are those of the widest band up to its own top
     idx = [np.flatnonzero(keep & (np.abs(s) > 0)) for s in S]
     if any(i.size != idx[0].size or np.any(i != idx[0]) for i in idx[1:]):  # a part with empty bins of its own
-        return [fit_phase_delay_parts([p], fs_hz, delay_s=delay_s, f0_hz=f0_hz, targets_hz=targets_hz,
-                                      lines_hz=lines_hz, max_dispersion=max_dispersion, knots_hz=knots_hz,
-                                      count_lr=count_lr, line_phase_rad=line_phase_rad)[0] for p in parts]
+        return one_by_one()
     ff = f[idx[0]]
     ph = np.angle(np.stack([s[idx[0]] for s in S]))  # residual phase −2π f (τ − lag) after the alignment
     n_bins = np.searchsorted(ff, fhi, side="right")
@@ -378,20 +379,19 @@ def _count_lrs(ff: NDArray[np.float64], ph: NDArray[np.float64], n_bins: NDArray
                lins: list[_Model], *, fk: NDArray[np.float64], tau0: float, phase_rad: NDArray[np.float64],
                smax: NDArray[np.float64], line_rad: NDArray[np.float64], knots_hz: NDArray[np.float64],
                df: float) -> NDArray[np.float64]:
-    """:attr:`DelayFit.count_lr` of each target (its band the first ``n_bins`` bins of ``ff``, its
-    residual phases a row of ``ph``, its straight fit ``lins``, its phase delay ``phase_rad`` and forced
-    line ``line_rad``): a linear spline
-    with knots at the band's ends, the harmonics inside it and the target, its value at the target
-    held at each count the forced line allows (``line_rad`` plus whole cycles; about the reported
-    ``phase_rad`` where the line is unknown): the one nearest ``phase_rad`` and one and two cycles
-    above and below. The other knots are refitted for each, the bins at the straight fit's weights
-    (divided by its χ²/dof when above 1), from the better of two starts (the straight fit moved by the
-    same delay, and the straight delay through the held value whose slope fits best), each knot then
-    moved to its best value within one of its cycles and half the bulk delay (:func:`_scan_knots`:
-    the objective has a maximum near each of a knot's counts), then refined
-    (:func:`_fixed_weight_fits`). ln P = Σ w cos(residual) less the bend penalty of
-    :data:`MAX_DELAY_BEND`; returns each nearest count's 2 Δ ln P over the best of the others (−∞
-    where the band has no bins on one side of the target: nothing tells its counts apart).
+    """:attr:`DelayFit.count_lr` of each target (its band the first ``n_bins`` bins of ``ff``, its residual
+    phases a row of ``ph``, its straight fit ``lins``, its phase delay ``phase_rad`` and forced line
+    ``line_rad``): a linear spline with knots at the band's ends, the harmonics inside it and the target,
+    its value at the target held at each count the forced line allows (``line_rad`` plus whole cycles; about
+    the reported ``phase_rad`` where the line is unknown): the one nearest ``phase_rad`` and one and two
+    cycles above and below. The other knots are refitted for each, the bins at the straight fit's weights
+    (divided by its χ²/dof when above 1), from the better of two starts (the straight fit moved by the same
+    delay, and the straight delay through the held value whose slope fits best), each knot then moved to its
+    best value within one of its cycles and half the bulk delay (:func:`_scan_knots`: the objective has a
+    maximum near each of a knot's counts), then refined (:func:`_fixed_weight_fits`). ln P = Σ w
+    cos(residual) less the bend penalty of :data:`MAX_DELAY_BEND`; returns each nearest count's 2 Δ ln P
+    over the best of the others (−∞ where the band has no bins on one side of the target: nothing tells its
+    counts apart).
 
     A straight delay cannot bend where a strongly dispersive τ(f) does; it then follows the wrapped
     phases with slips of whole cycles in the gaps around the lines, and its own error (0.04 cycles)
